@@ -1,0 +1,67 @@
+"""srrc_ros: slow resonance ratio control on a two-motor torsional rig (ROS 2 Jazzy)."""
+
+__version__ = '0.1.0'
+
+# One console script per node: ``<name> = srrc_ros.nodes.<name>:main``.
+# setup.py reads this tuple with ``ast`` (it never imports the package); the packaging test
+# and launchers use it as the single list of node executables.
+NODE_EXECUTABLES = (
+    'drive',
+    'disturbance_observer',
+    'speed_controller',
+    'disturbance_injector',
+    'recorder',
+)
+
+# Command-line tools: ``<name> = <module>:main``.
+TOOL_EXECUTABLES = {
+    'srrc-design': 'srrc_ros.tools.design',
+    'srrc-rig': 'srrc_ros.tools.rig',
+    'srrc-analyze': 'srrc_ros.tools.analyze',
+    'srrc-replay': 'srrc_ros.tools.replay',
+    'srrc-bag': 'srrc_ros.tools.bag',
+    'srrc-odrive-emulator': 'srrc_ros.tools.odrive_emulator',
+    'srrc-demo': 'srrc_ros.tools.demo',
+    'srrc-bench': 'srrc_ros.tools.bench',
+}
+
+# DDS confined to this machine (DESIGN.md §1): Fast DDS with the shared-memory-only profile
+# config/fastdds_shm.xml. ROS_AUTOMATIC_DISCOVERY_RANGE must be SYSTEM_DEFAULT (leave discovery
+# to the profile): measured with rmw_fastrtps_cpp 8.4.3, LOCALHOST (and the deprecated
+# ROS_LOCALHOST_ONLY=1) override the profile and open UDP sockets on 0.0.0.0 and on the
+# interface addresses; SYSTEM_DEFAULT opens none and cross-process pub/sub works.
+FASTDDS_PROFILE = 'fastdds_shm.xml'
+DDS_ENV = {
+    'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp',
+    'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT',
+}
+DDS_ENV_UNSET = ('ROS_LOCALHOST_ONLY',)
+
+
+def fastdds_profile_path():
+    """Return the path of config/fastdds_shm.xml: repo checkout, or colcon/pip install share/."""
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    for base in here.parents:
+        for candidate in (base / 'config' / FASTDDS_PROFILE,
+                          base / 'share' / 'srrc_ros' / 'config' / FASTDDS_PROFILE):
+            if candidate.is_file():
+                return candidate
+    raise FileNotFoundError(f'{FASTDDS_PROFILE} not found above {here}')
+
+
+def dds_env(environ=None):
+    """Return a copy of ``environ`` (default os.environ) with DDS confined to this machine.
+
+    Sets FASTRTPS_DEFAULT_PROFILES_FILE and DDS_ENV, removes DDS_ENV_UNSET. Launchers pass
+    the result to every node process they start; ROS_DOMAIN_ID is left as it is.
+    """
+    import os
+
+    env = dict(os.environ if environ is None else environ)
+    env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(fastdds_profile_path())
+    env.update(DDS_ENV)
+    for name in DDS_ENV_UNSET:
+        env.pop(name, None)
+    return env

@@ -1,0 +1,351 @@
+"""Read bags written by ``srrc_ros.bag.writer`` (or ``ros2 bag record -s mcap``) without ROS.
+
+Decoding: ``decoder='mcap_ros2'`` uses ``mcap_ros2.decoder`` (pure Python, builds the types from
+the ``ros2msg`` schema stored in the bag), so a bag can be analysed on a machine without the
+message packages; ``decoder='rclpy'`` uses ``rclpy.serialization.deserialize_message`` with the
+installed message class (C speed, about 20x faster; needs no running ROS graph nor
+``rclpy.init``); ``'auto'`` (default) takes rclpy when the class imports, else mcap_ros2. Records are read sequentially with ``mcap.stream_reader``, which
+also makes a file cut off by SIGKILL (no summary, no footer) readable up to its last complete
+chunk; ``recover()`` rewrites such a file into a valid bag.
+
+Node parameters are stored by the recorder as metadata records ``params:<node>`` whose values
+are JSON; ``Bag.params`` holds them decoded and ``Bag.param()`` finds a name on any node.
+"""
+
+import dataclasses
+import json
+import os
+
+from mcap.exceptions import McapError
+from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
+from mcap.stream_reader import breakup_chunk, StreamReader
+import numpy as np
+import yaml
+
+PARAMS_PREFIX = 'params:'
+
+
+@dataclasses.dataclass
+class TopicInfo:
+    """One topic of a bag: type ``pkg/msg/Type``, message count and channel metadata."""
+
+    name: str
+    type: str
+    count: int = 0
+    offered_qos_profiles: str = ''
+    type_hash: str = ''
+    channel_id: int = 0
+
+
+@dataclasses.dataclass
+class RawMessage:
+    """One recorded message: topic, times in ns, serialized CDR bytes."""
+
+    topic: str
+    log_time_ns: int
+    publish_time_ns: int
+    data: bytes
+    sequence: int = 0
+
+
+def find_mcap(path):
+    """Return the MCAP file of a bag directory (via ``metadata.yaml`` or ``*.mcap``) or file."""
+    path = os.fspath(path)
+    if os.path.isfile(path):
+        return path
+    meta = os.path.join(path, 'metadata.yaml')
+    if os.path.isfile(meta):
+        with open(meta, encoding='utf-8') as stream:
+            info = yaml.safe_load(stream)['rosbag2_bagfile_information']
+        files = info.get('relative_file_paths') or []
+        if files and os.path.isfile(os.path.join(path, files[0])):
+            return os.path.join(path, files[0])
+    candidates = sorted(f for f in os.listdir(path) if f.endswith('.mcap'))
+    if not candidates:
+        raise FileNotFoundError(f'no .mcap file in {path}')
+    return os.path.join(path, candidates[0])
+
+
+def iter_records(mcap_path):
+    """Yield the data-section records (schemas, channels, messages, metadata) of a file.
+
+    Chunks are decompressed one at a time; reading stops silently at the first incomplete
+    record (a file cut off mid-write) and at the end of the data section. Sets nothing;
+    use :func:`scan` to learn whether the file was complete.
+    """
+    for record in _iter_records(mcap_path, {}):
+        yield record
+
+
+def _iter_records(mcap_path, status):
+    status['complete'] = False
+    status['chunks'] = 0
+    with open(mcap_path, 'rb') as stream:
+        reader = StreamReader(stream, emit_chunks=True)
+        records = reader.records
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                status['complete'] = True
+                return
+            except (McapError, EOFError, ValueError, OSError) as exc:
+                status['error'] = repr(exc)
+                return
+            if isinstance(record, Chunk):
+                try:
+                    inner = breakup_chunk(record, validate_crc=True)
+                except Exception as exc:  # noqa: B902 - corrupt chunk: stop here
+                    status['error'] = repr(exc)
+                    return
+                status['chunks'] += 1
+                yield from inner
+            elif isinstance(record, (DataEnd, Footer)):
+                status['complete'] = True
+                return
+            else:
+                yield record
+
+
+class Bag:
+    """A recorded bag, read fully into memory on construction (headers; messages lazily).
+
+    :param path: bag directory or ``.mcap`` file.
+    :ivar topics: ``{topic: TopicInfo}``.
+    :ivar metadata: ``{record name: dict[str, str]}`` of all MCAP metadata records.
+    :ivar params: ``{fully-qualified node name: {parameter: value}}``.
+    :ivar complete: whether the file ended with a proper data end / footer.
+    """
+
+    def __init__(self, path, decoder='auto'):
+        if decoder not in ('auto', 'rclpy', 'mcap_ros2'):
+            raise ValueError(f"decoder must be 'auto', 'rclpy' or 'mcap_ros2', got {decoder!r}")
+        self.decoder_kind = decoder
+        self.path = os.fspath(path)
+        self.mcap_path = find_mcap(self.path)
+        self.name = os.path.splitext(os.path.basename(self.path.rstrip(os.sep)))[0]
+        self.schemas = {}
+        self.channels = {}
+        self.topics = {}
+        self.metadata = {}
+        self.params = {}
+        self.start_ns = None
+        self.end_ns = None
+        self._messages = []
+        status = {}
+        for record in _iter_records(self.mcap_path, status):
+            if isinstance(record, Schema):
+                self.schemas[record.id] = record
+            elif isinstance(record, Channel):
+                self._add_channel(record)
+            elif isinstance(record, Metadata):
+                self._add_metadata(record)
+            elif isinstance(record, Message):
+                channel = self.channels.get(record.channel_id)
+                if channel is None:
+                    continue
+                info = self.topics[channel.topic]
+                info.count += 1
+                self._messages.append(RawMessage(channel.topic, record.log_time,
+                                                 record.publish_time, record.data,
+                                                 record.sequence))
+                if self.start_ns is None or record.log_time < self.start_ns:
+                    self.start_ns = record.log_time
+                if self.end_ns is None or record.log_time > self.end_ns:
+                    self.end_ns = record.log_time
+        self.complete = status.get('complete', False)
+        self.chunks = status.get('chunks', 0)
+        self._decoders = {}
+
+    def _add_channel(self, channel):
+        self.channels[channel.id] = channel
+        schema = self.schemas.get(channel.schema_id)
+        type_name = schema.name if schema is not None else ''
+        if channel.topic not in self.topics:
+            self.topics[channel.topic] = TopicInfo(
+                channel.topic, type_name, 0, channel.metadata.get('offered_qos_profiles', ''),
+                channel.metadata.get('topic_type_hash', ''), channel.id)
+
+    def _add_metadata(self, record):
+        self.metadata[record.name] = dict(record.metadata)
+        if record.name.startswith(PARAMS_PREFIX):
+            node = record.name[len(PARAMS_PREFIX):]
+            values = {}
+            for key, text in record.metadata.items():
+                try:
+                    values[key] = json.loads(text)
+                except ValueError:
+                    values[key] = text
+            self.params[node] = values
+
+    @property
+    def duration_s(self):
+        """Span of the log times, s."""
+        if self.start_ns is None:
+            return 0.0
+        return (self.end_ns - self.start_ns) * 1e-9
+
+    def param(self, name, default=None, node=None):
+        """Return parameter ``name`` (e.g. ``'rig.K_s'``) from ``node`` or the first node having it.
+
+        Node names are tried in sorted order; ``node`` may be a fully-qualified name or a
+        basename.
+        """
+        for fqn in sorted(self.params):
+            if node is not None and fqn != node and fqn.rsplit('/', 1)[-1] != node:
+                continue
+            if name in self.params[fqn]:
+                return self.params[fqn][name]
+        return default
+
+    def raw_messages(self, topics=None):
+        """Return the recorded messages (``RawMessage``) in file order, optionally filtered."""
+        if topics is None:
+            return list(self._messages)
+        wanted = set(topics)
+        return [m for m in self._messages if m.topic in wanted]
+
+    def decoder(self, topic):
+        """Return a function ``bytes -> message object`` for ``topic`` (see module docstring)."""
+        if topic not in self._decoders and self.decoder_kind in ('auto', 'rclpy'):
+            try:
+                from rclpy.serialization import deserialize_message
+
+                from srrc_ros.bag.schemas import import_message_class
+                msg_class = import_message_class(self.topics[topic].type)
+                self._decoders[topic] = lambda data: deserialize_message(data, msg_class)
+            except (ImportError, AttributeError, ValueError):
+                if self.decoder_kind == 'rclpy':
+                    raise
+        if topic not in self._decoders:
+            from mcap_ros2.decoder import DecoderFactory
+            channel = self.channels[self.topics[topic].channel_id]
+            schema = self.schemas.get(channel.schema_id)
+            decoder = DecoderFactory().decoder_for(channel.message_encoding, schema)
+            if decoder is None:
+                raise ValueError(f'cannot decode {topic} ({channel.message_encoding})')
+            self._decoders[topic] = decoder
+        return self._decoders[topic]
+
+    def messages(self, topic):
+        """Return ``[(log_time_ns, publish_time_ns, decoded message)]`` of one topic."""
+        decode = self.decoder(topic)
+        return [(m.log_time_ns, m.publish_time_ns, decode(m.data))
+                for m in self._messages if m.topic == topic]
+
+    def joint_states(self, topic):
+        """Return one JointState topic as numpy arrays (empty dict if the topic is absent).
+
+        :returns: ``{'stamp': (N,) s, 'log_time': (N,) s, 'name': list[str],
+            'position': (N, k) rad, 'velocity': (N, k) rad/s, 'effort': (N, k) N·m,
+            'frame_id': list[str]}``; a field missing in a message is NaN.
+        """
+        topic = self.resolve(topic)
+        if topic is None:
+            return {}
+        msgs = self.messages(topic)
+        n = len(msgs)
+        names = list(msgs[0][2].name) if n else []
+        width = max([len(names)] + [max(len(m.position), len(m.velocity), len(m.effort))
+                                    for _, _, m in msgs])
+        out = {'stamp': np.empty(n), 'log_time': np.empty(n), 'name': names,
+               'frame_id': []}
+        for field in ('position', 'velocity', 'effort'):
+            out[field] = np.full((n, width), np.nan)
+        for i, (log_ns, _, msg) in enumerate(msgs):
+            out['stamp'][i] = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            out['log_time'][i] = log_ns * 1e-9
+            out['frame_id'].append(msg.header.frame_id)
+            for field in ('position', 'velocity', 'effort'):
+                values = getattr(msg, field)
+                if len(values):
+                    out[field][i, :len(values)] = values
+        return out
+
+    def resolve(self, topic):
+        """Return the recorded topic matching ``topic`` exactly or by its last name segments."""
+        if topic in self.topics:
+            return topic
+        suffix = '/' + topic.lstrip('/')
+        matches = sorted(t for t in self.topics if t.endswith(suffix))
+        return matches[0] if matches else None
+
+
+def read_bag(path, decoder='auto'):
+    """Read a bag directory or ``.mcap`` file; returns a :class:`Bag`."""
+    return Bag(path, decoder)
+
+
+def info(path):
+    """Summarize a bag: ``{'path', 'complete', 'duration_s', 'message_count', 'topics': {...}}``.
+
+    Per topic: type, count and mean rate over the topic's own span, Hz.
+    """
+    bag = Bag(path)
+    duration = bag.duration_s
+    spans = {}
+    for m in bag.raw_messages():
+        first, last = spans.get(m.topic, (m.log_time_ns, m.log_time_ns))
+        spans[m.topic] = (min(first, m.log_time_ns), max(last, m.log_time_ns))
+
+    def rate(name, count):
+        first, last = spans.get(name, (0, 0))
+        return (count - 1) / ((last - first) * 1e-9) if last > first else 0.0
+
+    return {
+        'path': bag.path,
+        'file': bag.mcap_path,
+        'complete': bag.complete,
+        'chunks': bag.chunks,
+        'start_ns': bag.start_ns,
+        'duration_s': duration,
+        'message_count': sum(t.count for t in bag.topics.values()),
+        'metadata': sorted(bag.metadata),
+        'topics': {name: {'type': t.type, 'count': t.count,
+                          'rate_hz': rate(name, t.count)}
+                   for name, t in sorted(bag.topics.items())},
+    }
+
+
+def recover(path, out_dir=None):
+    """Rewrite a (possibly truncated) bag into a valid bag directory; returns its path.
+
+    Every complete chunk of the input is copied: schemas, channels (with their metadata),
+    messages byte for byte with their log / publish times, metadata records (except an old
+    ``rosbag2`` record, which is regenerated). Default output: ``<path>_recovered``.
+
+    :returns: the output bag directory.
+    """
+    from srrc_ros.bag.writer import BagWriter
+    path = os.fspath(path).rstrip(os.sep)
+    mcap_path = find_mcap(path)
+    if out_dir is None:
+        out_dir = (path if os.path.isdir(path) else os.path.splitext(path)[0]) + '_recovered'
+    writer = BagWriter(out_dir)
+    schemas = {}
+    channels = {}
+    try:
+        for record in iter_records(mcap_path):
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+                schema = schemas.get(record.schema_id)
+                qos = record.metadata.get('offered_qos_profiles', '')
+                writer.add_topic(
+                    record.topic, schema.name if schema else 'unknown/msg/Unknown',
+                    qos_profiles=yaml.safe_load(qos) or [] if qos else [],
+                    type_hash=record.metadata.get('topic_type_hash', ''),
+                    serialization_format=record.message_encoding,
+                    definition=schema.data.decode('utf-8') if schema else '')
+            elif isinstance(record, Metadata):
+                if record.name != 'rosbag2':
+                    writer.add_metadata(record.name, record.metadata)
+            elif isinstance(record, Message):
+                channel = channels.get(record.channel_id)
+                if channel is not None:
+                    writer.write(channel.topic, record.data, record.log_time,
+                                 record.publish_time, record.sequence)
+    finally:
+        writer.close()
+    return out_dir

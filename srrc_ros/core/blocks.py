@@ -1,0 +1,150 @@
+"""
+Discrete-time controller blocks of Fig. 4 with explicit state.
+
+Every block works on Python floats and, unchanged, on numpy arrays of variants (the batched
+Monte Carlo simulation), so the ROS nodes and the offline simulation run the same arithmetic.
+Time advances only through ``update``; no block reads a clock.
+"""
+
+import math
+
+import numpy as np
+
+from srrc_ros.core.rig import check_finite, check_non_negative, check_positive, ConfigError
+
+
+def saturate(value, limit):
+    """Clip ``value`` to [-limit, limit] (``limit`` may be inf)."""
+    return np.minimum(np.maximum(value, -limit), limit)
+
+
+class DisturbanceObserver:
+    """
+    First-order disturbance observer ``T_d_hat = Q(s) (T_M - J_M0n s omega_M)``, Q = 1/(T_q s+1).
+
+    Realized without differentiating omega_M (DESIGN.md §3):
+    ``T_d_hat = Q (T_M + (J/T_q) omega_M) - (J/T_q) omega_M``.
+    Discretization: Q by zero-order-hold equivalence, ``y[k+1] = a y[k] + (1 - a) u[k]``,
+    ``a = exp(-T_s/T_q)``, ``u = T_M + (J/T_q) omega_M``. The estimate at sample k uses
+    ``y[k]`` (inputs up to k-1) and ``omega_M[k]``, so there is no algebraic loop with the
+    torque that the estimate feeds. Sign: T_d_hat is the torque that opposes the motor
+    (the shaft torque plus friction when the nominal inertia is right), in N m.
+    """
+
+    def __init__(self, J_M0n, T_q, T_s):
+        self.J_M0n = check_positive('J_M0n', J_M0n)
+        self.T_s = check_positive('T_s', T_s)
+        self.T_q = check_positive('T_q', T_q)
+        self.gain = self.J_M0n / self.T_q
+        self.pole = math.exp(-self.T_s / self.T_q)
+        self.reset()
+
+    def reset(self, omega_M=0.0, T_d_hat=0.0):
+        """Start from a speed ``omega_M`` [rad/s] with the estimate ``T_d_hat`` [N m]."""
+        self.state = T_d_hat + self.gain * omega_M
+        self.omega_M = omega_M
+
+    def estimate(self, omega_M):
+        """Disturbance estimate [N m] at the current sample for the measured motor speed."""
+        self.omega_M = omega_M
+        return self.state - self.gain * omega_M
+
+    def update(self, T_M):
+        """Advance one period with the motor torque ``T_M`` [N m] applied at this sample."""
+        self.state = self.pole * self.state + (1.0 - self.pole) * (T_M + self.gain * self.omega_M)
+
+    def retune(self, T_q):
+        """Change T_q [s] bumplessly: the current estimate is kept."""
+        current = self.state - self.gain * self.omega_M
+        self.T_q = check_positive('T_q', T_q)
+        self.gain = self.J_M0n / self.T_q
+        self.pole = math.exp(-self.T_s / self.T_q)
+        self.state = current + self.gain * self.omega_M
+
+
+class ResonanceRatioControl:
+    """
+    Disturbance observer plus resonance ratio feedback and the torque limiter (Fig. 4).
+
+    ``T_M = sat(alpha T_M' + (1 - K) T_d_hat)``, ``alpha = (J_M0n + K J_Ln)/(J_M0n + J_Ln)``.
+    K = 0 is the conventional 1-axis observer, K = 1 no observer (T_M = T_M'), K > 1 the
+    resonance ratio control with virtual motor inertia J_M0/K. The observer is fed the
+    limited torque, i.e. the torque actually applied.
+    """
+
+    def __init__(self, J_M0n, J_Ln, K, T_q, T_s, torque_limit=math.inf):
+        self.J_Ln = check_positive('J_Ln', J_Ln)
+        self.observer = DisturbanceObserver(J_M0n, T_q, T_s)
+        self.torque_limit = check_non_negative('torque_limit', torque_limit, allow_inf=True)
+        self.retune(K=K)
+
+    def reset(self, omega_M=0.0):
+        """Clear the observer state (motor at ``omega_M`` rad/s, no disturbance)."""
+        self.observer.reset(omega_M)
+
+    def update(self, T_M_ref, omega_M):
+        """
+        One sample: torque reference T_M' [N m], motor speed [rad/s] -> (T_M, T_d_hat) [N m].
+
+        ``T_M`` is the limited motor torque command.
+        """
+        T_d_hat = self.observer.estimate(omega_M)
+        T_M = saturate(self.alpha * T_M_ref + (1.0 - self.K) * T_d_hat, self.torque_limit)
+        self.observer.update(T_M)
+        return T_M, T_d_hat
+
+    def retune(self, K=None, T_q=None):
+        """Change K and/or T_q; takes effect at the next ``update``."""
+        if K is not None:
+            self.K = check_non_negative('K', K)
+            J_M0n = self.observer.J_M0n
+            self.alpha = (J_M0n + self.K * self.J_Ln) / (J_M0n + self.J_Ln)
+        if T_q is not None:
+            self.observer.retune(T_q)
+
+
+class SpeedController:
+    """
+    Two-degree-of-freedom PI speed controller with output limit and anti-windup (Fig. 4).
+
+    ``T_M' = K_p (b omega_ref - omega) + K_i integral(omega_ref - omega) dt``.
+    Discretization: backward Euler integral ``I[k] = I[k-1] + K_i T_s e[k]``. Anti-windup by
+    conditional integration: while the output is limited and the error would drive it further
+    into the limit, the integral holds. Units: rad/s in, N m out.
+    """
+
+    def __init__(self, K_p, K_i, b, T_s, torque_limit=math.inf):
+        self.T_s = check_positive('T_s', T_s)
+        self.torque_limit = check_non_negative('torque_limit', torque_limit, allow_inf=True)
+        self.retune(K_p=K_p, K_i=K_i, b=b)
+        self.reset()
+
+    def reset(self, integral=0.0):
+        """Set the integral term [N m]."""
+        self.integral = integral
+        self.saturated = False
+
+    def update(self, omega_ref, omega):
+        """One sample: reference and feedback speed [rad/s] -> torque reference T_M' [N m]."""
+        error = omega_ref - omega
+        integral = self.integral + self.K_i * self.T_s * error
+        unlimited = self.K_p * (self.b * omega_ref - omega) + integral
+        output = saturate(unlimited, self.torque_limit)
+        self.saturated = unlimited != output
+        winding_up = self.saturated & (error * unlimited > 0.0)
+        self.integral = np.where(winding_up, self.integral, integral)
+        if np.ndim(self.integral) == 0:
+            self.integral = float(self.integral)
+        return output
+
+    def retune(self, K_p=None, K_i=None, b=None):
+        """Change gains; they take effect at the next ``update``."""
+        if K_p is not None:
+            self.K_p = check_non_negative('K_p', K_p)
+        if K_i is not None:
+            self.K_i = check_non_negative('K_i', K_i)
+        if b is not None:
+            b = check_finite('b', b)
+            if not 0.0 <= b <= 1.0:
+                raise ConfigError(f'b must be in [0, 1], got {b!r}')
+            self.b = b

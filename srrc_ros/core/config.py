@@ -1,0 +1,204 @@
+"""
+Experiment configuration read from ROS 2 parameter YAML files, without ROS.
+
+The files are the ones the nodes take with ``--ros-args --params-file``. Shared sections live
+under ``/**`` (``rig``, ``control``); node sections under ``/**/<node>``::
+
+    /**:
+      ros__parameters:
+        rig: {J_M0: 4.016e-3, J_L: 2.921e-3, K_s: 39.21, T_M_max: 3.84, T_s: 0.001}
+        control: {K: 2.368, omega_q_ratio: 1.7, K_p: 0.535, K_i: 17.71, b: 0.0}
+    /**/drive:
+      ros__parameters: {duration: 1.0, delay_samples: 0, sim: {plant_error: {J_L: 1.1}}}
+    /**/speed_controller:
+      ros__parameters: {reference: {type: step, amplitude: 10.0}}
+    /**/disturbance_injector:
+      ros__parameters: {disturbance: {type: step, start: 0.5, amplitude: 2.0}}
+"""
+
+from dataclasses import asdict, dataclass, field, fields
+import fnmatch
+import math
+
+import yaml
+
+from srrc_ros.core.design import design, INTEGRAL_RATIO, is_auto
+from srrc_ros.core.profiles import Profile
+from srrc_ros.core.rig import check_non_negative, ConfigError, reject_unknown, RigParams
+
+FEEDBACK_SIGNALS = ('motor', 'load')
+
+
+@dataclass(frozen=True)
+class ControlSettings:
+    """
+    The ``control`` section: what the user chose; NaN/'auto' fields are designed (III.E).
+
+    ``K`` resonance ratio gain; ``T_q`` [s] or ``omega_q_ratio`` (omega_q in units of omega_a)
+    for the observer; ``K_p``, ``K_i``, ``b``, ``T_omega`` [s], ``integral_ratio`` for the
+    PI (eq. 17, 18); ``feedback`` 'motor' or 'load' speed.
+    """
+
+    K: float = 5.0
+    T_q: float = math.nan
+    omega_q_ratio: float = math.nan
+    K_p: float = math.nan
+    K_i: float = math.nan
+    b: float = 0.5
+    T_omega: float = math.nan
+    integral_ratio: float = INTEGRAL_RATIO
+    feedback: str = 'motor'
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name != 'feedback' and is_auto(value):
+                object.__setattr__(self, f.name, math.nan)
+        if self.feedback not in FEEDBACK_SIGNALS:
+            raise ConfigError(
+                f'control.feedback must be one of {FEEDBACK_SIGNALS}, got {self.feedback!r}')
+
+    @classmethod
+    def from_dict(cls, values):
+        """Build from the ``control`` mapping; unknown keys are rejected."""
+        reject_unknown('control', values, [f.name for f in fields(cls)])
+        return cls(**values)
+
+    def to_dict(self):
+        """Return the settings as a plain dict (NaN where the design procedure decides)."""
+        return asdict(self)
+
+    def design(self, rig):
+        """Run the design procedure for the nominal ``rig`` (see core.design.design)."""
+        return design(rig, self.K, T_q=self.T_q, omega_q_ratio=self.omega_q_ratio,
+                      K_p=self.K_p, K_i=self.K_i, b=self.b, T_omega=self.T_omega,
+                      integral_ratio=self.integral_ratio)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """
+    One closed-loop run: nominal rig, true-plant errors, controller, excitation, duration.
+
+    ``plant_error`` maps RigParams fields to factors: the simulated plant is
+    ``rig.scaled(**plant_error)`` while the controller keeps the nominal ``rig``.
+    ``delay_samples`` (0 or 1) is the drive's computation delay.
+    """
+
+    rig: RigParams
+    control: ControlSettings = field(default_factory=ControlSettings)
+    reference: Profile = field(default_factory=Profile)
+    disturbance: Profile = field(default_factory=Profile)
+    plant_error: dict = field(default_factory=dict)
+    duration: float = 1.0
+    delay_samples: int = 0
+
+    def __post_init__(self):
+        check_non_negative('drive.duration', self.duration)
+        if self.delay_samples not in (0, 1):
+            raise ConfigError(f'drive.delay_samples must be 0 or 1, got {self.delay_samples!r}')
+        self.true_rig  # validates plant_error
+
+    @property
+    def true_rig(self):
+        """The simulated plant's parameters (nominal rig times the plant errors)."""
+        return self.rig.scaled(**self.plant_error)
+
+    @property
+    def num_samples(self):
+        """Samples in the run: k = 0 .. N-1 at t_k = k T_s."""
+        return int(round(self.duration / self.rig.T_s)) + 1
+
+
+def read_parameter_file(path):
+    """
+    Read a ROS 2 parameter file into ``{node_key: nested parameter dict}``.
+
+    Raises ConfigError naming the file and the offending key for a malformed file.
+    """
+    try:
+        with open(path) as stream:
+            document = yaml.safe_load(stream)
+    except OSError as error:
+        raise ConfigError(f'cannot read parameter file {path}: {error.strerror}') from None
+    except yaml.YAMLError as error:
+        raise ConfigError(f'parameter file {path} is not valid YAML: {error}') from None
+    if not isinstance(document, dict):
+        raise ConfigError(f'parameter file {path} must map node names to sections')
+    sections = {}
+    for key, section in document.items():
+        if not isinstance(section, dict) or 'ros__parameters' not in section:
+            raise ConfigError(f'{path}: section {key!r} must contain ros__parameters')
+        parameters = section['ros__parameters']
+        if not isinstance(parameters, dict):
+            raise ConfigError(f'{path}: {key}.ros__parameters must be a mapping')
+        sections[str(key)] = parameters
+    return sections
+
+
+def node_parameters(sections, node_name, namespace='/rig'):
+    """
+    Merge the sections that apply to ``node_name`` in ``namespace``, most specific last.
+
+    Keys are matched like rcl matches them: ``/**``, ``/**/name``, ``/ns/name`` (a key
+    without a leading slash is in the root namespace), with ``*``/``**`` wildcards.
+    """
+    full_name = f"{namespace.rstrip('/')}/{node_name}" if namespace else f'/{node_name}'
+    merged = {}
+    for key in sorted(sections, key=lambda k: len(k.replace('*', '').replace('/', ''))):
+        pattern = key if key.startswith('/') else f'/{key}'
+        if fnmatch.fnmatchcase(full_name, pattern.replace('/**', '*')):
+            deep_merge(merged, sections[key])
+    return merged
+
+
+def deep_merge(target, source):
+    """Merge nested dict ``source`` into ``target`` in place."""
+    for key, value in source.items():
+        if isinstance(value, dict) and isinstance(target.get(key), dict):
+            deep_merge(target[key], value)
+        else:
+            target[key] = value.copy() if isinstance(value, dict) else value
+
+
+def flatten(nested, prefix=''):
+    """``{'rig': {'J_L': 1}}`` -> ``{'rig.J_L': 1}`` (ROS parameter names)."""
+    flat = {}
+    for key, value in nested.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            flat.update(flatten(value, f'{name}.'))
+        else:
+            flat[name] = value
+    return flat
+
+
+def unflatten(flat):
+    """Inverse of :func:`flatten`."""
+    nested = {}
+    for name, value in flat.items():
+        *path, leaf = name.split('.')
+        node = nested
+        for key in path:
+            node = node.setdefault(key, {})
+        node[leaf] = value
+    return nested
+
+
+def load_experiment(path, namespace='/rig'):
+    """Build the Experiment a parameter file describes (the same one the ROS graph runs)."""
+    sections = read_parameter_file(path)
+    drive = node_parameters(sections, 'drive', namespace)
+    if 'rig' not in drive:
+        raise ConfigError(f'{path}: no rig section under /** (ros__parameters: rig: ...)')
+    controller = node_parameters(sections, 'speed_controller', namespace)
+    injector = node_parameters(sections, 'disturbance_injector', namespace)
+    return Experiment(
+        rig=RigParams.from_dict(drive['rig']),
+        control=ControlSettings.from_dict(drive.get('control', {})),
+        reference=Profile.from_dict(controller.get('reference', {}), 'reference'),
+        disturbance=Profile.from_dict(injector.get('disturbance', {}), 'disturbance'),
+        plant_error=dict(drive.get('sim', {}).get('plant_error', {})),
+        duration=drive.get('duration', 1.0),
+        delay_samples=drive.get('delay_samples', 0),
+    )

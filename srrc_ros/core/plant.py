@@ -1,0 +1,122 @@
+"""
+The two-inertia torsional plant (Fig. 2, 3) with the nonlinearities of a real rig.
+
+Equations (load-side quantities, SI units):
+
+* ``J_M0 d omega_M/dt = T_M - T_s - B_M omega_M - F_M sgn(omega_M)``
+* ``J_L  d omega_L/dt = T_s - T_L - B_L omega_L - F_L sgn(omega_L)``
+* ``T_s = K_s dz(theta_M - theta_L) + C_s (omega_M - omega_L)`` while the backlash gap is
+  closed, 0 inside it; ``dz(x) = sgn(x) max(|x| - backlash, 0)``.
+
+Integration: each control period T_s is split into ``substeps`` equal steps under a
+zero-order-hold input (the torques are constant over the period). Each step is semi-implicit
+(symplectic) Euler: speeds first, then angles from the new speeds. Coulomb friction is
+implicit: it removes up to ``F h / J`` of speed but never reverses it, so a shaft at rest
+with less than the breakaway torque stays exactly at rest (no chatter at zero speed).
+
+All coefficients may be arrays of variants (one plant per element) for batched simulation.
+"""
+
+import math
+
+import numpy as np
+
+from srrc_ros.core.blocks import saturate
+
+
+class TwoInertiaPlant:
+    """
+    The rig's true dynamics; ``rigs`` is one RigParams or a list of them (batched variants).
+
+    Batched variants must share ``T_s``, ``substeps`` and ``encoder_cpr``. State arrays are
+    0-d for one rig and shaped ``(len(rigs),)`` for a list.
+    """
+
+    def __init__(self, rigs):
+        batched = isinstance(rigs, (list, tuple))
+        rig_list = list(rigs) if batched else [rigs]
+        first = rig_list[0]
+        for key in ('T_s', 'substeps', 'encoder_cpr'):
+            if any(getattr(r, key) != getattr(first, key) for r in rig_list):
+                raise ValueError(f'batched plant variants must share {key}')
+        self.T_s = first.T_s
+        self.substeps = first.substeps
+        self.h = first.T_s / first.substeps
+        self.quantum = 2.0 * math.pi / first.encoder_cpr if first.encoder_cpr else 0.0
+
+        def column(key):
+            values = np.array([getattr(r, key) for r in rig_list], dtype=float)
+            return values if batched else values[0]
+
+        self.shape = (len(rig_list),) if batched else ()
+        self.K_s = column('K_s')
+        self.C_s = column('C_s')
+        self.B_M, self.B_L = column('B_M'), column('B_L')
+        self.backlash = column('backlash')
+        self.T_M_max, self.T_L_max = column('T_M_max'), column('T_L_max')
+        self.h_over_J_M = self.h / column('J_M0')
+        self.h_over_J_L = self.h / column('J_L')
+        self.friction_M = column('F_M') * self.h_over_J_M
+        self.friction_L = column('F_L') * self.h_over_J_L
+        self.reset()
+
+    def reset(self, theta_M=0.0, theta_L=0.0, omega_M=0.0, omega_L=0.0):
+        """Set the state: angles [rad] and speeds [rad/s]."""
+        zeros = np.zeros(self.shape)
+        self.theta_M = zeros + theta_M
+        self.theta_L = zeros + theta_L
+        self.omega_M = zeros + omega_M
+        self.omega_L = zeros + omega_L
+        self.previous_angles = self.quantize(self.theta_M), self.quantize(self.theta_L)
+
+    def quantize(self, theta):
+        """Encoder reading of an angle [rad] (identity for an ideal encoder)."""
+        if not self.quantum:
+            return theta
+        return np.round(theta / self.quantum) * self.quantum
+
+    def measure(self):
+        """
+        Sample the encoders once: ``(theta_M, theta_L, omega_M, omega_L)``.
+
+        With a finite ``encoder_cpr`` angles are quantized and speeds are the backward
+        difference of quantized angles over T_s, as a drive without a tachometer measures
+        them; with an ideal encoder the true state is returned. Call once per sample.
+        """
+        if not self.quantum:
+            return self.theta_M, self.theta_L, self.omega_M, self.omega_L
+        angles = self.quantize(self.theta_M), self.quantize(self.theta_L)
+        speeds = [(a - b) / self.T_s for a, b in zip(angles, self.previous_angles)]
+        self.previous_angles = angles
+        return angles[0], angles[1], speeds[0], speeds[1]
+
+    def shaft_torque(self):
+        """Torque transmitted by the shaft to the load [N m] at the current state."""
+        twist = self.theta_M - self.theta_L
+        elastic = np.sign(twist) * np.maximum(np.abs(twist) - self.backlash, 0.0)
+        in_contact = np.abs(twist) >= self.backlash
+        return self.K_s * elastic + np.where(in_contact, self.C_s * (self.omega_M - self.omega_L),
+                                             0.0)
+
+    def step(self, T_M, T_L):
+        """
+        Integrate one control period with motor torque T_M and load torque T_L [N m] held.
+
+        The drives' limiters clip the commands first; returns the applied ``(T_M, T_L)``.
+        """
+        T_M = saturate(T_M, self.T_M_max)
+        T_L = saturate(T_L, self.T_L_max)
+        for _ in range(self.substeps):
+            T_s = self.shaft_torque()
+            omega_M = self.omega_M + self.h_over_J_M * (T_M - T_s - self.B_M * self.omega_M)
+            omega_L = self.omega_L + self.h_over_J_L * (T_s - T_L - self.B_L * self.omega_L)
+            self.omega_M = coulomb(omega_M, self.friction_M)
+            self.omega_L = coulomb(omega_L, self.friction_L)
+            self.theta_M = self.theta_M + self.h * self.omega_M
+            self.theta_L = self.theta_L + self.h * self.omega_L
+        return T_M, T_L
+
+
+def coulomb(speed, loss):
+    """Speed after implicit Coulomb friction removing at most ``loss`` rad/s, never reversing."""
+    return np.sign(speed) * np.maximum(np.abs(speed) - loss, 0.0)

@@ -1,0 +1,125 @@
+"""
+The drive backend interface: what the drive node needs from a simulated or real drive pair.
+
+A backend owns both axes of the rig (motor and load side). The drive node calls, per control
+period: ``read()`` for the newest feedback, ``apply(T_M, T_L)`` with the torques to hold over
+the coming period, then ``advance()`` (a simulator integrates one period there; real drives
+need nothing). Lifecycle: ``open()`` on configure, ``enable()`` on activate, ``disable()``
+on deactivate, faults and watchdog (zero torque, then a safe idle state), ``close()`` last.
+Backends never import rclpy: they get a nanosecond clock from the node.
+"""
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+import importlib
+
+from srrc_ros.core.rig import ConfigError
+
+BACKENDS = {
+    'sim': 'srrc_ros.drives.sim:SimDrive',
+    'odrive_can': 'srrc_ros.drives.odrive_can.backend:ODriveCanDrive',
+}
+
+
+@dataclass
+class Feedback:
+    """
+    One sample of both axes; tuples are ``(motor, load)``.
+
+    ``position`` [rad], ``velocity`` [rad/s] on the load side of any gear; ``effort`` [N m] is
+    the torque actually applied (the drive's own estimate where it reports one).
+    ``stamp_ns`` is when the data was measured (receive time for a bus). ``fresh`` is False
+    when any part is older than the backend's staleness limit: never publish it as new.
+    """
+
+    position: tuple
+    velocity: tuple
+    effort: tuple
+    stamp_ns: int
+    fresh: bool = True
+
+
+@dataclass
+class Fault:
+    """An active fault: which axis (or 'bus'), a code, and a sentence for /diagnostics."""
+
+    axis: str
+    code: int
+    message: str
+
+
+@dataclass
+class BackendStatus:
+    """Key/value pairs for /diagnostics and the active faults."""
+
+    values: dict = field(default_factory=dict)
+    faults: list = field(default_factory=list)
+
+
+class DriveBackend(ABC):
+    """
+    Base class of drive backends.
+
+    ``OPTIONS`` maps option names to ``(default, description)``; the drive node declares each
+    as the ROS parameter ``<backend name>.<option>`` and passes the values to the constructor,
+    so a new backend needs no change to the node. ``supports_lockstep`` tells whether the
+    backend's time only moves in ``advance()`` (simulators) so lockstep mode can drive it.
+    """
+
+    OPTIONS = {}
+    supports_lockstep = False
+
+    def __init__(self, rig, options, clock_ns):
+        """Keep the nominal RigParams, validated options and a ``clock_ns()`` callable."""
+        self.rig = rig
+        self.options = self.validate_options(options)
+        self.clock_ns = clock_ns
+
+    @classmethod
+    def validate_options(cls, options):
+        """Return options with defaults filled in; ConfigError names an unknown option."""
+        unknown = sorted(set(options) - set(cls.OPTIONS))
+        if unknown:
+            raise ConfigError(f'unknown option(s) {unknown} for this drive backend; '
+                              f'known: {sorted(cls.OPTIONS)}')
+        merged = {name: default for name, (default, _) in cls.OPTIONS.items()}
+        merged.update(options)
+        return merged
+
+    def open(self):
+        """Connect to the hardware (or build the simulator)."""
+
+    @abstractmethod
+    def enable(self):
+        """Bring both axes into torque control, ready for ``apply``."""
+
+    @abstractmethod
+    def read(self):
+        """Return the newest Feedback."""
+
+    @abstractmethod
+    def apply(self, T_M, T_L):
+        """Command motor and load torque [N m] to hold until the next call."""
+
+    def advance(self):
+        """Let one control period pass (simulators integrate; real drives do nothing)."""
+
+    @abstractmethod
+    def disable(self):
+        """Zero torque on both axes, then a safe idle state. Must be safe to call twice."""
+
+    def close(self):
+        """Release the hardware; calls ``disable`` first."""
+        self.disable()
+
+    def status(self):
+        """Return a BackendStatus (diagnostic values and active faults)."""
+        return BackendStatus()
+
+
+def backend_class(name):
+    """Import the backend class registered as ``name`` (imported lazily, on first use)."""
+    if name not in BACKENDS:
+        raise ConfigError(f'backend must be one of {sorted(BACKENDS)}, got {name!r}')
+    module_name, class_name = BACKENDS[name].split(':')
+    return getattr(importlib.import_module(module_name), class_name)

@@ -1,0 +1,610 @@
+"""
+The ``odrive_can`` drive backend: two ODrive axes (motor, load) over one CAN bus, CAN Simple.
+
+Per period the drive node calls ``read()`` (newest encoder estimates, stamped with their
+receive time), ``apply(T_M, T_L)`` (two Set_Input_Torque frames) and ``advance()``.
+Every fault puts both axes into the safe state at once, from inside the backend (zero
+torque, then IDLE or Estop), and stays in ``status().faults`` until the next ``enable()``:
+
+=====================  =======  ============================================================
+fault                  axis     code
+=====================  =======  ============================================================
+axis error             axis     the ODrive error bits of its heartbeat (> 0, AxisError)
+heartbeat lost         axis     FaultCode.HEARTBEAT_LOST: none for ``heartbeat_timeout``
+left closed loop       axis     FaultCode.NOT_CLOSED_LOOP: heartbeat state not 8, no error
+stale encoder data     axis     FaultCode.STALE_FEEDBACK: none for ``feedback_timeout``
+send failure           'bus'    FaultCode.SEND_FAILED: ``can.CanError`` from ``send``
+bus off / rx failure   'bus'    FaultCode.BUS_OFF (error frame with the bus-off bit),
+                                FaultCode.RECEIVE_FAILED (the receive thread's error)
+enable failure         axis     FaultCode.ENABLE_FAILED (also raised as ConfigError)
+=====================  =======  ============================================================
+
+A bus that cannot send cannot command the safe state: configure the ODrive watchdog
+(``axis.config.enable_watchdog``) so the drives disarm themselves when commands stop.
+
+Time base: with ``emulate`` the backend owns an in-process ODriveEmulator and time is
+simulated like the sim backend's (sample k is stamped ``k T_s``; ``advance()`` steps the
+emulator one period and collects its frames), so with the ``virtual`` interface (delivery
+is synchronous) lockstep runs are deterministic. Without ``emulate`` frames are taken by a
+python-can Notifier thread and stamped with the node clock ``clock_ns()`` on receipt.
+"""
+
+import enum
+import math
+import threading
+import time
+
+import can
+
+from srrc_ros.core.rig import check_positive, ConfigError, RigParams
+from srrc_ros.drives.base import BackendStatus, DriveBackend, Fault, Feedback
+from srrc_ros.drives.odrive_can import codec
+from srrc_ros.drives.odrive_can.codec import AxisScaling, AxisState
+from srrc_ros.drives.odrive_can.emulator import CAN_ERR_BUSOFF, ODriveEmulator
+from srrc_ros.drives.sim import PLANT_ERROR_KEYS
+
+AXES = ('motor', 'load')
+SAFE_STATES = ('idle', 'estop')
+LOAD_WINDOW_NS = 500_000_000
+
+
+class FaultCode(enum.IntEnum):
+    """Backend fault codes; negative, so they never collide with ODrive error bits (> 0)."""
+
+    HEARTBEAT_LOST = -1
+    NOT_CLOSED_LOOP = -2
+    STALE_FEEDBACK = -3
+    SEND_FAILED = -4
+    BUS_OFF = -5
+    RECEIVE_FAILED = -6
+    ENABLE_FAILED = -7
+
+
+class AxisLink:
+    """What the backend knows about one axis: newest frames with their receive stamps [ns]."""
+
+    def __init__(self, name, node_id, scaling):
+        self.name = name
+        self.node_id = node_id
+        self.scaling = scaling
+        self.heartbeat = None
+        self.heartbeat_ns = None
+        self.heartbeat_count = 0
+        self.encoder = None
+        self.encoder_ns = None
+        self.encoder_count = 0
+        self.torques = None
+        self.torques_ns = None
+        self.errors = None
+        self.commanded = 0.0  # rig effort [N m] last commanded (after the limiter)
+
+
+class _Receiver(can.Listener):
+    """Notifier listener handing frames to the backend (realtime mode)."""
+
+    def __init__(self, backend):
+        self.backend = backend
+
+    def on_message_received(self, msg):
+        """Take one frame."""
+        with self.backend.lock:
+            self.backend.handle(msg)
+
+    def on_error(self, exc):
+        """The receive thread failed (bus off, device gone): a bus fault."""
+        with self.backend.lock:
+            self.backend.raise_fault('bus', FaultCode.RECEIVE_FAILED,
+                                     f'CAN receive failed: {exc}')
+
+
+class ODriveCanDrive(DriveBackend):
+    """
+    Motor and load ODrive axes over one python-can bus (ODrive CAN Simple, firmware 0.6).
+
+    Options are declared by the drive node as ``odrive_can.<option>``. The constructor
+    accepts ``bus_factory`` (keyword; default ``can.Bus``) called as
+    ``bus_factory(interface=..., channel=..., bitrate=...)``, so tests can wrap the bus.
+    """
+
+    OPTIONS = {
+        'interface': ('socketcan', 'python-can interface: socketcan, pcan, kvaser, slcan, '
+                                   'gs_usb, virtual, ...'),
+        'channel': ('can0', 'python-can channel (e.g. can0, PCAN_USBBUS1, a virtual name)'),
+        'bitrate': (1000000, 'CAN bitrate [bit/s]; must match the ODrives'),
+        'motor_node_id': (0, 'CAN Simple node id (0..63) of the motor axis'),
+        'load_node_id': (1, 'CAN Simple node id (0..63) of the load axis'),
+        'motor_gear_ratio': (1.0, 'motor revolutions per rig-side revolution, motor axis'),
+        'load_gear_ratio': (1.0, 'motor revolutions per rig-side revolution, load axis'),
+        'motor_direction': (1, '+1 if the motor axis turns the rig positive, else -1'),
+        'load_direction': (-1, '+1 if the load axis turns the rig positive, else -1 '
+                               '(motors facing each other)'),
+        'heartbeat_timeout': (0.25, 'fault when an axis heartbeat is older than this [s]'),
+        'feedback_timeout': (0.005, 'encoder data older than this is stale: not fresh, '
+                                    'fault [s]'),
+        'enable_timeout': (2.0, 'wall time allowed for both axes to reach closed loop [s]'),
+        'safe_state': ('idle', "state after zero torque on disable or fault: 'idle' or "
+                               "'estop'"),
+        'emulate': (False, 'run an in-process ODrive emulator on the same bus (lockstep '
+                           'capable with the virtual interface)'),
+        'emulator.heartbeat_period': (0.1, 'emulated heartbeat period [s]'),
+        'emulator.encoder_period': (0.0, 'emulated encoder estimates period [s] (0 = T_s)'),
+        'emulator.torques_period': (0.0, 'emulated Get_Torques period [s] (0 = T_s)'),
+        'emulator.watchdog_timeout': (0.0, 'emulated ODrive watchdog [s] (0 = off)'),
+        **{f'plant_error.{key}': (1.0, f'emulated true {key} / nominal {key}')
+           for key in PLANT_ERROR_KEYS},
+    }
+
+    def __init__(self, rig, options, clock_ns, bus_factory=None):
+        """Validate options (ConfigError names the option); nothing is opened yet."""
+        super().__init__(rig, options, clock_ns)
+        self.settings = self.check_options(self.options)
+        self.bus_factory = bus_factory or can.Bus
+        self.emulate = self.settings['emulate']
+        self.supports_lockstep = self.emulate and self.settings['interface'] == 'virtual'
+        factors = {key.split('.', 1)[1]: value for key, value in self.settings.items()
+                   if key.startswith('plant_error.')}
+        try:
+            self.true_rig = RigParams.from_dict(rig.to_dict()).scaled(**factors)
+        except ConfigError as error:
+            raise ConfigError(f'odrive_can backend: {error}') from None
+        s = self.settings
+        self.axes = {
+            'motor': AxisLink('motor', s['motor_node_id'],
+                              AxisScaling(s['motor_gear_ratio'], s['motor_direction'], 1)),
+            'load': AxisLink('load', s['load_node_id'],
+                             AxisScaling(s['load_gear_ratio'], s['load_direction'], -1)),
+        }
+        self.by_node = {axis.node_id: axis for axis in self.axes.values()}
+        self.limits = {'motor': rig.T_M_max, 'load': rig.T_L_max}
+        self.lock = threading.RLock()
+        self.changed = threading.Condition(self.lock)
+        self.bus = None
+        self.emulator_bus = None
+        self.emulator = None
+        self.notifier = None
+        self.enabled = False
+        self.faults = []
+        self.sample_index = 0
+        self.counters = dict.fromkeys(('frames_rx', 'frames_tx', 'bits', 'send_errors',
+                                       'error_frames', 'bad_frames', 'stale_reads',
+                                       'nonfinite_commands'), 0)
+        self.load_window = None
+        self.load_rate = (0.0, 0.0)
+
+    @classmethod
+    def check_options(cls, options):
+        """Return typed option values; ConfigError names the bad option."""
+        values = dict(options)
+
+        def name(key):
+            return f'odrive_can.{key}'
+
+        interface = values['interface']
+        if not isinstance(interface, str) or interface not in can.VALID_INTERFACES:
+            raise ConfigError(f'{name("interface")} must be a python-can interface, one of '
+                              f'{sorted(can.VALID_INTERFACES)}; got {interface!r}')
+        if not isinstance(values['channel'], (str, int)) or values['channel'] == '':
+            raise ConfigError(f'{name("channel")} must be a non-empty string, '
+                              f'got {values["channel"]!r}')
+        for key in ('bitrate', 'motor_node_id', 'load_node_id'):
+            value = values[key]
+            if isinstance(value, float) and value.is_integer():
+                value = int(value)
+            if not isinstance(value, int) or isinstance(value, bool):
+                raise ConfigError(f'{name(key)} must be an integer, got {value!r}')
+            values[key] = value
+        if values['bitrate'] <= 0:
+            raise ConfigError(f'{name("bitrate")} must be > 0, got {values["bitrate"]!r}')
+        for key in ('motor_node_id', 'load_node_id'):
+            if not 0 <= values[key] <= codec.MAX_NODE_ID:
+                raise ConfigError(f'{name(key)} must be 0..{codec.MAX_NODE_ID}, '
+                                  f'got {values[key]!r}')
+        if values['motor_node_id'] == values['load_node_id']:
+            raise ConfigError(f'{name("motor_node_id")} and {name("load_node_id")} must '
+                              f'differ, both are {values["motor_node_id"]}')
+        for key in ('motor_direction', 'load_direction'):
+            if values[key] not in (1, -1) or isinstance(values[key], bool):
+                raise ConfigError(f'{name(key)} must be 1 or -1, got {values[key]!r}')
+            values[key] = int(values[key])
+        for key in ('motor_gear_ratio', 'load_gear_ratio', 'heartbeat_timeout',
+                    'feedback_timeout', 'enable_timeout', 'emulator.heartbeat_period'):
+            values[key] = check_positive(name(key), values[key])
+        for key in ('emulator.encoder_period', 'emulator.torques_period',
+                    'emulator.watchdog_timeout'):
+            value = values[key]
+            if (not isinstance(value, (int, float)) or isinstance(value, bool)
+                    or not math.isfinite(value) or value < 0.0):
+                raise ConfigError(f'{name(key)} must be >= 0 [s], got {value!r}')
+            values[key] = float(value)
+        if values['safe_state'] not in SAFE_STATES:
+            raise ConfigError(f'{name("safe_state")} must be one of {SAFE_STATES}, '
+                              f'got {values["safe_state"]!r}')
+        if not isinstance(values['emulate'], bool):
+            raise ConfigError(f'{name("emulate")} must be true or false, '
+                              f'got {values["emulate"]!r}')
+        for key in values:
+            if key.startswith('plant_error.'):
+                values[key] = check_positive(name(key), values[key])
+        return values
+
+    # ------------------------------------------------------------------------ time, bus
+    def time_ns(self):
+        """Backend time [ns]: simulated ``k T_s`` with the emulator, else the node clock."""
+        if self.emulate:
+            return self.sample_index * self.rig.period_ns
+        return self.clock_ns()
+
+    def open_bus(self):
+        """Create one python-can bus on the configured interface and channel."""
+        s = self.settings
+        try:
+            return self.bus_factory(interface=s['interface'], channel=s['channel'],
+                                    bitrate=s['bitrate'])
+        except (can.CanError, OSError, ValueError, ImportError) as error:
+            raise ConfigError(f'odrive_can: cannot open {s["interface"]} bus on channel '
+                              f'{s["channel"]!r}: {error}') from None
+
+    def open(self):
+        """Open the bus; with ``emulate`` start the emulator, else the receive thread."""
+        with self.lock:
+            if self.bus is not None:
+                return
+            self.bus = self.open_bus()
+            if self.emulate:
+                s = self.settings
+                self.emulator_bus = self.open_bus()
+                self.emulator = ODriveEmulator(
+                    self.emulator_bus, self.true_rig, s['motor_node_id'], s['load_node_id'],
+                    self.axes['motor'].scaling, self.axes['load'].scaling,
+                    heartbeat_period=s['emulator.heartbeat_period'],
+                    encoder_period=s['emulator.encoder_period'] or None,
+                    torques_period=s['emulator.torques_period'] or None,
+                    watchdog_timeout=s['emulator.watchdog_timeout'])
+                self.emulator.publish()
+                self.drain()
+            else:
+                self.notifier = can.Notifier(self.bus, [_Receiver(self)], timeout=0.1)
+            self.load_window = (self.time_ns(), 0, 0)
+
+    def send(self, axis, message):
+        """Send one message to ``axis``; a CanError becomes a bus fault, returns success."""
+        frame = codec.encode(axis.node_id, message)
+        try:
+            self.bus.send(frame, timeout=0.01)
+        except can.CanError as error:
+            self.counters['send_errors'] += 1
+            self.raise_fault('bus', FaultCode.SEND_FAILED,
+                             f'CAN send to {axis.name} axis (node {axis.node_id}) failed: '
+                             f'{error}')
+            return False
+        self.counters['frames_tx'] += 1
+        self.counters['bits'] += codec.frame_bits(len(frame.data))
+        return True
+
+    def drain(self):
+        """Handle every frame already received (emulate mode; never blocks)."""
+        while True:
+            try:
+                frame = self.bus.recv(timeout=0.0)
+            except can.CanError as error:
+                self.raise_fault('bus', FaultCode.RECEIVE_FAILED, f'CAN receive failed: {error}')
+                return
+            if frame is None:
+                return
+            self.handle(frame)
+
+    def handle(self, frame):
+        """Take one received frame (call with the lock held)."""
+        self.counters['frames_rx'] += 1
+        self.counters['bits'] += codec.frame_bits(0 if frame.is_remote_frame
+                                                  else len(frame.data))
+        if frame.is_error_frame:
+            self.counters['error_frames'] += 1
+            if frame.arbitration_id & CAN_ERR_BUSOFF:
+                self.raise_fault('bus', FaultCode.BUS_OFF, 'CAN controller reports bus off')
+            return
+        if frame.is_extended_id or frame.is_remote_frame:
+            return
+        node_id, _ = codec.split_id(frame.arbitration_id)
+        axis = self.by_node.get(node_id)
+        if axis is None:
+            return
+        try:
+            _, message = codec.decode(frame)
+        except codec.CodecError:
+            self.counters['bad_frames'] += 1
+            return
+        now = self.time_ns()
+        if isinstance(message, codec.EncoderEstimates):
+            axis.encoder, axis.encoder_ns = message, now
+            axis.encoder_count += 1
+        elif isinstance(message, codec.Torques):
+            axis.torques, axis.torques_ns = message, now
+        elif isinstance(message, codec.Heartbeat):
+            axis.heartbeat, axis.heartbeat_ns = message, now
+            axis.heartbeat_count += 1
+            self.changed.notify_all()
+        elif isinstance(message, codec.GetError):
+            axis.errors = message
+            self.changed.notify_all()
+
+    # --------------------------------------------------------------------------- faults
+    def raise_fault(self, axis, code, message):
+        """Record a fault (once per axis and code) and go to the safe state."""
+        if any(f.axis == axis and f.code == code for f in self.faults):
+            return
+        stamp = self.time_ns()
+        node = self.axes[axis].node_id if axis in self.axes else None
+        where = f'{axis} axis (node {node})' if node is not None else 'bus'
+        self.faults.append(Fault(axis, int(code), f'{where} at t={stamp} ns: {message}'))
+        if self.enabled:
+            self.safe_state()
+
+    def check_faults(self):
+        """Look for lost heartbeats, axis errors, state changes and stale encoder data."""
+        if not self.enabled:
+            return
+        now = self.time_ns()
+        heartbeat_ns = int(self.settings['heartbeat_timeout'] * 1e9)
+        feedback_ns = int(round(self.settings['feedback_timeout'] * 1e9))
+        for axis in self.axes.values():
+            beat = axis.heartbeat
+            if beat is not None and beat.axis_error:
+                self.raise_fault(axis.name, beat.axis_error,
+                                 f'axis error 0x{beat.axis_error:x} '
+                                 f'({codec.error_names(beat.axis_error)}), state '
+                                 f'{beat.axis_state}')
+            elif beat is not None and beat.axis_state != AxisState.CLOSED_LOOP_CONTROL:
+                self.raise_fault(axis.name, FaultCode.NOT_CLOSED_LOOP,
+                                 f'axis left closed loop: state {beat.axis_state}')
+            if axis.heartbeat_ns is None or now - axis.heartbeat_ns > heartbeat_ns:
+                self.raise_fault(axis.name, FaultCode.HEARTBEAT_LOST,
+                                 f'no heartbeat for more than '
+                                 f'{self.settings["heartbeat_timeout"]} s')
+            if axis.encoder_ns is None or now - axis.encoder_ns > feedback_ns:
+                self.raise_fault(axis.name, FaultCode.STALE_FEEDBACK,
+                                 f'no encoder estimates for more than '
+                                 f'{self.settings["feedback_timeout"]} s')
+
+    def safe_state(self):
+        """Zero torque on both axes, then IDLE (or Estop); keeps going past send failures."""
+        self.enabled = False
+        for axis in self.axes.values():
+            axis.commanded = 0.0
+        if self.bus is None:
+            return
+        for axis in self.axes.values():
+            self.send(axis, codec.SetInputTorque(0.0))
+        for axis in self.axes.values():
+            if self.settings['safe_state'] == 'estop':
+                self.send(axis, codec.Estop())
+            else:
+                self.send(axis, codec.SetAxisState(AxisState.IDLE))
+        if self.emulator is not None:
+            self.emulator.poll()  # an in-process drive acts on it now, like a real one
+
+    # ------------------------------------------------------------------------ interface
+    def enable(self):
+        """
+        Clear errors, torque control with passthrough input, closed loop; wait for it.
+
+        Waits (wall clock, ``enable_timeout``) for a heartbeat of each axis, received after
+        the request, that shows CLOSED_LOOP_CONTROL without errors. On failure the axes
+        are put in the safe state and ConfigError names the axis, its state and error.
+        """
+        with self.lock:
+            if self.bus is None:
+                self.open()
+            self.faults = []
+            self.enabled = False
+            counts = {}
+            for axis in self.axes.values():
+                axis.commanded = 0.0
+                self.send(axis, codec.ClearErrors())
+                self.send(axis, codec.SetControllerMode(codec.ControlMode.TORQUE_CONTROL,
+                                                        codec.InputMode.PASSTHROUGH))
+                self.send(axis, codec.SetInputTorque(0.0))
+                counts[axis.name] = axis.heartbeat_count
+                self.send(axis, codec.SetAxisState(AxisState.CLOSED_LOOP_CONTROL))
+            deadline = time.monotonic() + self.settings['enable_timeout']
+            failed = None
+            while True:
+                if self.emulator is not None:
+                    self.emulator.poll()
+                    self.drain()
+                pending = []
+                for axis in self.axes.values():
+                    beat = axis.heartbeat
+                    if axis.heartbeat_count == counts[axis.name] or beat is None:
+                        pending.append(axis)
+                    elif beat.axis_error:
+                        failed = axis
+                    elif beat.axis_state != AxisState.CLOSED_LOOP_CONTROL:
+                        pending.append(axis)
+                if failed or not pending or any(f.axis == 'bus' for f in self.faults):
+                    break
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    failed = pending[0]
+                    break
+                self.changed.wait(timeout=min(remaining, 0.002 if self.emulator else 0.05))
+            bus_fault = next((f for f in self.faults if f.axis == 'bus'), None)
+            if failed is None and bus_fault is None:
+                self.enabled = True
+                self.check_faults()
+                return
+            self.safe_state()
+            if bus_fault is not None:
+                raise ConfigError(f'odrive_can: enable failed: {bus_fault.message}')
+            beat = failed.heartbeat
+            detail = ('no heartbeat' if beat is None else
+                      f'state {beat.axis_state}, error 0x{beat.axis_error:x} '
+                      f'({codec.error_names(beat.axis_error)})')
+            message = (f'did not enter closed loop within {self.settings["enable_timeout"]} s: '
+                       f'{detail}')
+            self.raise_fault(failed.name, FaultCode.ENABLE_FAILED, message)
+            raise ConfigError(f'odrive_can: {failed.name} axis (node {failed.node_id}) '
+                              f'{message}')
+
+    def read(self):
+        """
+        Newest feedback, rig units; ``fresh`` False if any encoder frame is older than allowed.
+
+        ``effort`` is each drive's torque estimate (Get_Torques) when one arrived within
+        ``feedback_timeout``, else the torque commanded. ``stamp_ns`` is the older of the two
+        encoder receive stamps.
+        """
+        with self.lock:
+            if self.emulator is not None:
+                self.drain()
+            self.check_faults()
+            now = self.time_ns()
+            limit = int(round(self.settings['feedback_timeout'] * 1e9))
+            position, velocity, effort, stamps = [], [], [], []
+            for axis in self.axes.values():
+                scale = axis.scaling
+                if axis.encoder is None:
+                    position.append(0.0)
+                    velocity.append(0.0)
+                    stamps.append(None)
+                else:
+                    position.append(scale.position(axis.encoder.pos_rev))
+                    velocity.append(scale.velocity(axis.encoder.vel_rev_s))
+                    stamps.append(axis.encoder_ns)
+                if axis.torques is not None and now - axis.torques_ns <= limit:
+                    effort.append(scale.effort(axis.torques.torque_estimate))
+                else:
+                    effort.append(axis.commanded)
+            # While a stale-data fault is latched the stream is not trusted (a frame that
+            # arrives late is stamped on receipt and would otherwise look new).
+            fresh = (all(s is not None and now - s <= limit for s in stamps)
+                     and not any(f.code == FaultCode.STALE_FEEDBACK for f in self.faults))
+            if not fresh:
+                self.counters['stale_reads'] += 1
+            stamp = min((s for s in stamps if s is not None), default=now)
+            return Feedback(position=tuple(position), velocity=tuple(velocity),
+                            effort=tuple(effort), stamp_ns=stamp, fresh=fresh)
+
+    def apply(self, T_M, T_L):
+        """Send both torque commands [N m, rig units], clipped to T_M_max/T_L_max."""
+        with self.lock:
+            self.check_faults()
+            for axis, value in ((self.axes['motor'], T_M), (self.axes['load'], T_L)):
+                value = float(value)
+                if not math.isfinite(value):
+                    self.counters['nonfinite_commands'] += 1
+                    value = 0.0
+                limit = self.limits[axis.name]
+                axis.commanded = min(max(value, -limit), limit) if self.enabled else 0.0
+            if not self.enabled:
+                return
+            for axis in self.axes.values():
+                if not self.send(axis, codec.SetInputTorque(
+                        axis.scaling.drive_torque(axis.commanded))):
+                    return
+
+    def advance(self):
+        """With the emulator: step it one period and collect its frames; else nothing."""
+        with self.lock:
+            if self.emulator is None:
+                return
+            self.sample_index += 1
+            self.emulator.step_period()
+            self.drain()
+            if self.settings['interface'] != 'virtual':
+                self.await_encoders()
+            self.check_faults()
+
+    def await_encoders(self, wait_s=0.05):
+        """Non-virtual buses deliver asynchronously: wait briefly for this period's frames."""
+        deadline = time.monotonic() + wait_s
+        now = self.time_ns()
+        while any(axis.encoder_ns != now for axis in self.axes.values()):
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return
+            try:
+                frame = self.bus.recv(timeout=remaining)
+            except can.CanError:
+                return
+            if frame is not None:
+                self.handle(frame)
+
+    def disable(self):
+        """Zero torque on both axes, then IDLE or Estop (``safe_state``); safe to repeat."""
+        with self.lock:
+            if self.emulator is not None and self.bus is not None:
+                self.drain()
+            self.safe_state()
+
+    def close(self):
+        """Safe state, then stop the receive thread and release the bus(es)."""
+        with self.lock:
+            if self.bus is None:
+                return
+            self.disable()
+            notifier, self.notifier = self.notifier, None
+        if notifier is not None:
+            notifier.stop(timeout=1.0)
+        with self.lock:
+            for bus in (self.bus, self.emulator_bus):
+                if bus is not None:
+                    bus.shutdown()
+            self.bus = self.emulator_bus = self.emulator = None
+
+    def status(self):
+        """Diagnostic values (stamped, with node ids) and the active faults."""
+        with self.lock:
+            if self.emulator is not None and self.bus is not None:
+                self.drain()
+            self.check_faults()
+            now = self.time_ns()
+            frames_per_s, bits_per_s = self.bus_load(now)
+            s = self.settings
+            values = {
+                'stamp_ns': str(now),
+                'interface': str(s['interface']),
+                'channel': str(s['channel']),
+                'bitrate': str(s['bitrate']),
+                'enabled': str(self.enabled),
+                'emulated': str(self.emulate),
+                'bus_frames_per_s': f'{frames_per_s:.0f}',
+                'bus_bits_per_s': f'{bits_per_s:.0f}',
+                'bus_load_percent': f'{100.0 * bits_per_s / s["bitrate"]:.1f}',
+                'bus_load_formula': 'bits/frame = 47 + 8 n + floor((33 + 8 n)/4) '
+                                    '(11-bit id, n data bytes, worst-case stuffing)',
+            }
+            values.update({key: str(value) for key, value in self.counters.items()})
+            for axis in self.axes.values():
+                p = axis.name
+                beat = axis.heartbeat
+                values[f'{p}.node_id'] = str(axis.node_id)
+                values[f'{p}.axis_state'] = 'unknown' if beat is None else str(beat.axis_state)
+                values[f'{p}.axis_error'] = ('unknown' if beat is None
+                                             else f'0x{beat.axis_error:x}')
+                for key, stamp in (('heartbeat', axis.heartbeat_ns),
+                                   ('encoder', axis.encoder_ns),
+                                   ('torques', axis.torques_ns)):
+                    values[f'{p}.{key}_stamp_ns'] = 'never' if stamp is None else str(stamp)
+                    values[f'{p}.{key}_age_ms'] = ('inf' if stamp is None
+                                                   else f'{(now - stamp) / 1e6:.3f}')
+                values[f'{p}.effort_source'] = (
+                    'estimate' if axis.torques is not None else 'command')
+            return BackendStatus(values=values, faults=list(self.faults))
+
+    def bus_load(self, now):
+        """Frames/s and bits/s over the last completed window (>= 0.5 s) of backend time."""
+        if self.load_window is None:
+            return 0.0, 0.0
+        start, frames0, bits0 = self.load_window
+        frames = self.counters['frames_rx'] + self.counters['frames_tx']
+        bits = self.counters['bits']
+        elapsed = now - start
+        if elapsed <= 0:
+            return self.load_rate
+        rate = ((frames - frames0) * 1e9 / elapsed, (bits - bits0) * 1e9 / elapsed)
+        if elapsed >= LOAD_WINDOW_NS:
+            self.load_window = (now, frames, bits)
+            self.load_rate = rate
+            return rate
+        return self.load_rate if self.load_rate != (0.0, 0.0) else rate

@@ -1,0 +1,450 @@
+"""
+Shared plumbing of the srrc_ros nodes: parameter tables, messages, QoS, diagnostics, main().
+
+Nodes stay thin: they declare their parameters from tables here, turn messages into floats,
+call srrc_ros.core and publish. All joint-space signals are stamped sensor_msgs/JointState.
+"""
+
+from dataclasses import dataclass, fields
+import math
+import os
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+    SetParametersResult,
+)
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterException,
+)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
+from sensor_msgs.msg import JointState
+
+from srrc_ros.core.config import ControlSettings, FEEDBACK_SIGNALS, unflatten
+from srrc_ros.core.profiles import Profile, PROFILE_TYPES
+from srrc_ros.core.rig import ConfigError, NS_PER_S, RigParams
+
+MOTOR, LOAD = 'motor', 'load'
+
+# Control topics: reliable (lockstep must not lose a sample), shallow (never a backlog that
+# would feed a drive old commands).
+CONTROL_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_LAST)
+
+OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+
+
+@dataclass(frozen=True)
+class Param:
+    """
+    One declared parameter: name, default, description and the range rclpy enforces.
+
+    ``auto`` parameters take a number or the string 'auto' (dynamic typing); arrays take
+    numbers of either type.
+    """
+
+    name: str
+    default: object
+    description: str
+    low: float = None
+    high: float = None
+    read_only: bool = False
+    auto: bool = False
+
+    def descriptor(self):
+        """The rclpy ParameterDescriptor of this parameter."""
+        descriptor = ParameterDescriptor(description=self.description, read_only=self.read_only,
+                                         dynamic_typing=self.auto or isinstance(self.default,
+                                                                                list))
+        if self.low is not None and not self.auto:
+            if isinstance(self.default, bool):
+                pass
+            elif isinstance(self.default, int):
+                descriptor.integer_range = [IntegerRange(
+                    from_value=int(self.low), to_value=int(self.high), step=1)]
+            elif isinstance(self.default, float):
+                descriptor.floating_point_range = [FloatingPointRange(
+                    from_value=float(self.low), to_value=float(self.high), step=0.0)]
+        if isinstance(self.default, list):
+            descriptor.type = ParameterType.PARAMETER_DOUBLE_ARRAY
+        return descriptor
+
+
+RIG_DESCRIPTIONS = {
+    'J_M0': 'motor inertia [kg m^2] (required)', 'J_L': 'load inertia [kg m^2] (required)',
+    'K_s': 'shaft stiffness [N m/rad] (required)', 'C_s': 'shaft damping [N m s/rad]',
+    'B_M': 'motor viscous friction [N m s/rad]', 'B_L': 'load viscous friction [N m s/rad]',
+    'F_M': 'motor Coulomb friction [N m]', 'F_L': 'load Coulomb friction [N m]',
+    'backlash': 'backlash half-gap [rad]', 'T_M_max': 'motor torque limit [N m]',
+    'T_L_max': 'load torque limit [N m]', 'T_s': 'control period [s]',
+    'encoder_cpr': 'encoder counts per revolution (0 = ideal)',
+    'substeps': 'plant integration sub-steps per period (simulation)',
+}
+RIG_PARAMS = [Param(f'rig.{f.name}', math.nan if f.name in ('J_M0', 'J_L', 'K_s') else f.default,
+                    RIG_DESCRIPTIONS[f.name], read_only=True) for f in fields(RigParams)]
+
+CONTROL_PARAMS = [
+    Param('control.K', 5.0, 'resonance ratio gain K = R/R0 (0 DOB, 1 none, >1 RRC)', 0.0, 1e3),
+    Param('control.T_q', 'auto', 'observer time constant [s]; auto = eq. 15', auto=True),
+    Param('control.omega_q_ratio', 'auto', 'observer speed 1/T_q in units of omega_a '
+          '(used when T_q is auto)', auto=True),
+    Param('control.K_p', 'auto', 'proportional gain [N m s/rad]; auto = eq. 17', auto=True),
+    Param('control.K_i', 'auto', 'integral gain [N m/rad]; auto = eq. 18', auto=True),
+    Param('control.b', 0.5, '2-DOF weight: 1 PI, 0 I-P', 0.0, 1.0),
+    Param('control.T_omega', 'auto', 'speed response time [s]; auto = 1/omega_a', auto=True),
+    Param('control.integral_ratio', 2.5, 'integral time / T_omega (eq. 18)', 1e-3, 1e3),
+    Param('control.feedback', 'motor', f'speed fed back: one of {FEEDBACK_SIGNALS}'),
+]
+
+
+def profile_params(section, default_type='none'):
+    """Parameter table of a profile section (``reference`` or ``disturbance``)."""
+    defaults = Profile()
+    return [
+        Param(f'{section}.type', default_type, f'profile shape: one of {PROFILE_TYPES}'),
+        Param(f'{section}.start', 0.0, 'start time [s] from the first sample', -1e9, 1e9),
+        Param(f'{section}.amplitude', 0.0, 'amplitude [signal unit]', -1e9, 1e9),
+        Param(f'{section}.offset', 0.0, 'value before start and bias after [signal unit]',
+              -1e9, 1e9),
+        Param(f'{section}.frequency', defaults.frequency, 'sine / chirp start frequency [Hz]',
+              1e-9, 1e9),
+        Param(f'{section}.frequency_end', defaults.frequency_end, 'chirp end frequency [Hz]',
+              1e-9, 1e9),
+        Param(f'{section}.duration', 0.0, 'ramp time, or length of sine/chirp/msequence '
+              '(0 = endless) [s]', 0.0, 1e9),
+        Param(f'{section}.bits', defaults.bits, 'M-sequence register length', 2, 24),
+        Param(f'{section}.bit_period', defaults.bit_period, 'M-sequence bit time [s]',
+              1e-9, 1e9),
+        Param(f'{section}.times', [0.0], 'piecewise switching times [s]'),
+        Param(f'{section}.values', [0.0], 'piecewise values [signal unit]'),
+    ]
+
+
+DIAGNOSTIC_PARAMS = [
+    Param('diagnostics.period', 1.0, 'seconds between /diagnostics reports (wall clock)',
+          0.05, 3600.0),
+    Param('diagnostics.latency_warn', 0.5e-3, 'WARN above this p99 latency [s]', 0.0, 10.0),
+    Param('diagnostics.latency_error', 5e-3, 'ERROR above this p99 latency [s]', 0.0, 10.0),
+    Param('diagnostics.miss_warn', 1e-3, 'WARN above this deadline-miss ratio', 0.0, 1.0),
+    Param('diagnostics.miss_error', 0.05, 'ERROR above this deadline-miss ratio', 0.0, 1.0),
+    Param('diagnostics.saturation_warn', 0.5, 'WARN above this fraction of samples in the '
+          'torque limit', 0.0, 1.0),
+]
+
+
+def declare(node, table):
+    """Declare every parameter of ``table`` on ``node``."""
+    node.declare_parameters('', [(p.name, p.default, p.descriptor()) for p in table])
+
+
+def current(node, table, prefix=''):
+    """Current values of the table's parameters under ``prefix`` as a nested dict."""
+    flat = {p.name[len(prefix):]: node.get_parameter(p.name).value
+            for p in table if p.name.startswith(prefix)}
+    return unflatten(flat)
+
+
+def rig_from(values):
+    """RigParams from the nested ``rig`` values; errors name ``rig.<field>``."""
+    for name in ('J_M0', 'J_L', 'K_s'):
+        if isinstance(values.get(name), float) and math.isnan(values[name]):
+            raise ConfigError(f'rig.{name} is required: set it in the parameter file')
+    try:
+        return RigParams.from_dict(values)
+    except ConfigError as error:
+        raise ConfigError(f'rig.{error}') from None
+
+
+def control_from(values):
+    """ControlSettings from the nested ``control`` values."""
+    return ControlSettings.from_dict(values)
+
+
+def profile_from(values, section):
+    """Profile from the nested values of ``section``."""
+    values = dict(values)
+    for key in ('times', 'values'):
+        values[key] = [float(v) for v in values.get(key, [])]
+    return Profile.from_dict(values, section)
+
+
+class ParameterGate:
+    """
+    Validates runtime parameter changes before rclpy accepts them.
+
+    ``build(overrides)`` gets ``{name: new value}`` and returns the object that the change
+    produces (raising ConfigError or ValueError to reject it); the last accepted object waits
+    in ``pending`` until the node takes it at the start of its next sample.
+    """
+
+    def __init__(self, node, build):
+        self.build = build
+        self.pending = None
+        node.add_on_set_parameters_callback(self.check)
+
+    def check(self, parameters):
+        """Rclpy on-set callback: reject with the reason, or keep the built object."""
+        try:
+            self.pending = self.build({p.name: p.value for p in parameters})
+        except (ConfigError, ValueError, TypeError) as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def take(self):
+        """Return and clear the pending object (None if there is none)."""
+        pending, self.pending = self.pending, None
+        return pending
+
+
+def overlay(node, table, overrides, prefix):
+    """Nested values of ``prefix`` with ``overrides`` applied over the node's current ones."""
+    flat = {p.name: node.get_parameter(p.name).value for p in table}
+    flat.update({k: v for k, v in overrides.items() if k in flat})
+    return unflatten({k[len(prefix):]: v for k, v in flat.items() if k.startswith(prefix)})
+
+
+def stamp_ns(msg):
+    """Header stamp of a message in integer nanoseconds."""
+    return msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec
+
+
+def set_stamp(msg, nanoseconds):
+    """Write integer nanoseconds into the message's header stamp."""
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(nanoseconds), NS_PER_S)
+
+
+def joint_message(stamp, names, position=None, velocity=None, effort=None):
+    """A stamped JointState; ``stamp`` in ns; value lists as floats."""
+    msg = JointState()
+    set_stamp(msg, stamp)
+    msg.name = list(names)
+    if position is not None:
+        msg.position = [float(v) for v in position]
+    if velocity is not None:
+        msg.velocity = [float(v) for v in velocity]
+    if effort is not None:
+        msg.effort = [float(v) for v in effort]
+    return msg
+
+
+def single_value(msg, joint, field):
+    """
+    The value of ``field`` for ``joint`` in a JointState, or raise ValueError with the reason.
+
+    Rejects a message that lacks the joint, lacks the field or carries a non-finite value.
+    """
+    try:
+        index = list(msg.name).index(joint)
+    except ValueError:
+        raise ValueError(f'joint names {list(msg.name)} lack {joint!r}') from None
+    values = getattr(msg, field)
+    if len(values) <= index:
+        raise ValueError(f'{field} has no entry for {joint!r}')
+    value = float(values[index])
+    if not math.isfinite(value):
+        raise ValueError(f'{field} of {joint!r} is not finite ({value})')
+    return value
+
+
+class LoopDiagnostics:
+    """
+    Per-node loop statistics published on /diagnostics at a wall-clock period.
+
+    ``sample(wall_ns)`` marks the arrival of a sample (period, jitter); ``latency(seconds)``
+    adds a stamp-to-output latency; ``count(name)`` counts events such as 'missed' or
+    'dropped: not finite'; ``saturated(flag)`` tracks time in the torque limit.
+    Levels: ERROR for faults or p99 latency / miss ratio above the error thresholds, WARN
+    above the warning thresholds, OK otherwise.
+    """
+
+    def __init__(self, node, expected_period):
+        self.node = node
+        self.expected_period = expected_period
+        self.publisher = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.limits = current(node, DIAGNOSTIC_PARAMS, 'diagnostics.')
+        self.faults = {}
+        self.values = {}
+        self.totals = {}
+        self.reset_window()
+        node.create_timer(self.limits['period'], self.publish,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def reset_window(self):
+        """Start a new reporting window."""
+        self.periods = []
+        self.latencies = []
+        self.last_wall_ns = None
+        self.samples = 0
+        self.saturated_samples = 0
+        self.window_counts = {}
+
+    def sample(self, wall_ns=None):
+        """Mark one processed sample at wall time ``wall_ns`` (now by default)."""
+        wall_ns = time.monotonic_ns() if wall_ns is None else wall_ns
+        if self.last_wall_ns is not None:
+            self.periods.append((wall_ns - self.last_wall_ns) * 1e-9)
+        self.last_wall_ns = wall_ns
+        self.samples += 1
+
+    def latency(self, seconds):
+        """Add one latency measurement [s]."""
+        self.latencies.append(seconds)
+
+    def count(self, name, n=1):
+        """Count an event in this window and in the run total."""
+        self.window_counts[name] = self.window_counts.get(name, 0) + n
+        self.totals[name] = self.totals.get(name, 0) + n
+
+    def saturated(self, flag):
+        """Count a sample spent in the torque limit."""
+        self.saturated_samples += bool(flag)
+
+    def publish(self):
+        """Publish the window's status and start a new window."""
+        status = DiagnosticStatus(name=f'{self.node.get_fully_qualified_name()}: loop',
+                                  hardware_id=self.node.get_name())
+        level, problems = OK, []
+        values = dict(self.values)
+        values['samples'] = self.samples
+        if self.periods:
+            periods = sorted(self.periods)
+            mean = sum(periods) / len(periods)
+            values['period_mean_s'] = mean
+            values['period_jitter_s'] = math.sqrt(
+                sum((p - mean) ** 2 for p in periods) / len(periods))
+            values['period_max_s'] = periods[-1]
+        if self.latencies:
+            latencies = sorted(self.latencies)
+            p99 = latencies[min(len(latencies) - 1, int(0.99 * len(latencies)))]
+            values['latency_p50_s'] = latencies[len(latencies) // 2]
+            values['latency_p99_s'] = p99
+            values['latency_max_s'] = latencies[-1]
+            if p99 > self.limits['latency_error']:
+                level, problems = ERROR, problems + [f'p99 latency {p99 * 1e3:.2f} ms']
+            elif p99 > self.limits['latency_warn']:
+                level, problems = max(level, WARN), problems + [f'p99 latency {p99 * 1e3:.2f} ms']
+        missed = self.window_counts.get('missed', 0)
+        if self.samples:
+            ratio = missed / self.samples
+            values['miss_ratio'] = ratio
+            if ratio > self.limits['miss_error']:
+                level, problems = ERROR, problems + [f'{missed} deadline misses']
+            elif ratio > self.limits['miss_warn']:
+                level, problems = max(level, WARN), problems + [f'{missed} deadline misses']
+            fraction = self.saturated_samples / self.samples
+            values['saturation_fraction'] = fraction
+            if fraction > self.limits['saturation_warn']:
+                level, problems = max(level, WARN), problems + [f'saturated {fraction:.0%}']
+        for name, n in self.totals.items():
+            values[f'total {name}'] = n
+        for name, n in self.window_counts.items():
+            values[name] = n
+        if self.faults:
+            level = ERROR
+            problems = list(self.faults.values()) + problems
+        status.level = level
+        status.message = '; '.join(problems) if problems else 'OK'
+        status.values = [KeyValue(key=str(k), value=format_value(v)) for k, v in values.items()]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.node.get_clock().now().to_msg()
+        self.publisher.publish(array)
+        self.reset_window()
+
+    def set_fault(self, key, message):
+        """Raise (or with ``message=None`` clear) a fault; faults make the level ERROR."""
+        if message is None:
+            self.faults.pop(key, None)
+        else:
+            self.faults[key] = message
+
+
+def format_value(value):
+    """Diagnostic value as text (floats with 6 significant digits)."""
+    return f'{value:.6g}' if isinstance(value, float) else str(value)
+
+
+def make_executor():
+    """
+    The executor for a node process: rclpy's EventsExecutor unless SRRC_EXECUTOR=single.
+
+    The EventsExecutor measured about 1.5x the SingleThreadedExecutor's rate here.
+    """
+    if os.environ.get('SRRC_EXECUTOR', 'events') == 'single':
+        return SingleThreadedExecutor()
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor()
+
+
+def run(node_factory, args=None):
+    """
+    Jazzy main() shape: init, build the node, spin until it is done or Ctrl-C, clean up.
+
+    ``node_factory()`` builds the node, which has a ``done`` Future and an ``exit_code``
+    (see SrrcNode). Invalid configuration is reported in one line naming the bad parameter,
+    with exit code 2.
+    """
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = node_factory()
+        executor = make_executor()
+        executor.add_node(node)
+        spin_until_done(executor, node.done)
+        code = node.exit_code
+    except (ConfigError, ParameterException, InvalidParameterTypeException,
+            InvalidParameterValueException) as error:
+        print(f'[ERROR] invalid configuration: {error}', file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = getattr(node, 'exit_code', 0)
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def spin_until_done(executor, done):
+    """
+    Spin until the future ``done`` completes or the context shuts down (Ctrl-C, SIGTERM).
+
+    Spins in bounded slices: rclpy 7.1's unbounded spin_until_future_complete was seen to
+    busy-wait at half a core and to miss SIGINT.
+    """
+    while rclpy.ok() and not done.done():
+        executor.spin_until_future_complete(done, timeout_sec=0.5)
+
+
+class SrrcNode:
+    """
+    Mixin of every srrc_ros node: a ``done`` future ending the spin, an exit code, close().
+
+    ``finish(code)`` ends the node's spin (the drive does this when its run is over).
+    """
+
+    def init_run_state(self):
+        """Create the run state; call from __init__."""
+        self.done = Future()
+        self.exit_code = 0
+
+    def finish(self, code=0):
+        """End the spin with ``code`` as the process exit code."""
+        self.exit_code = code
+        if not self.done.done():
+            self.done.set_result(code)
+
+    def close(self):
+        """Release resources before destroy_node (nodes that own hardware override this)."""

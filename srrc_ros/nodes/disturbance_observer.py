@@ -1,0 +1,125 @@
+"""
+disturbance_observer node: disturbance observer plus resonance ratio feedback (Fig. 4).
+
+Pairs ``joint_states`` (omega_M) with ``torque_reference`` (T_M') by stamp and publishes
+``motor_torque_command`` (the limited T_M) and ``disturbance_estimate`` (T_d_hat), both
+stamped with the sample they answer. ``control.K``: 0 conventional observer, 1 none, > 1
+resonance ratio control; ``control.T_q`` 'auto' uses eq. 15.
+"""
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from srrc_ros.core.blocks import ResonanceRatioControl
+from srrc_ros.nodes.common import (
+    control_from,
+    CONTROL_PARAMS,
+    CONTROL_QOS,
+    current,
+    declare,
+    DIAGNOSTIC_PARAMS,
+    joint_message,
+    LoopDiagnostics,
+    MOTOR,
+    overlay,
+    ParameterGate,
+    rig_from,
+    RIG_PARAMS,
+    run,
+    single_value,
+    SrrcNode,
+    stamp_ns,
+)
+
+PENDING_LIMIT = 100  # unpaired samples kept before the oldest are dropped
+
+
+class DisturbanceObserverNode(Node, SrrcNode):
+    """The observer and resonance ratio feedback as an rclpy node (see module docstring)."""
+
+    def __init__(self, **kwargs):
+        super().__init__('disturbance_observer', **kwargs)
+        self.init_run_state()
+        declare(self, RIG_PARAMS + CONTROL_PARAMS + DIAGNOSTIC_PARAMS)
+        self.rig = rig_from(current(self, RIG_PARAMS, 'rig.'))
+        design = self.build({})
+        self.rrc = ResonanceRatioControl(self.rig.J_M0, self.rig.J_L, design.K, design.T_q,
+                                         self.rig.T_s, self.rig.T_M_max)
+        self.design = design
+        self.gate = ParameterGate(self, self.build)
+        self.diagnostics = LoopDiagnostics(self, self.rig.T_s)
+        self.speeds = {}
+        self.references = {}
+        self.last_stamp = None
+        self.last_outputs = None
+        self.command_publisher = self.create_publisher(
+            JointState, 'motor_torque_command', CONTROL_QOS)
+        self.estimate_publisher = self.create_publisher(
+            JointState, 'disturbance_estimate', CONTROL_QOS)
+        self.create_subscription(JointState, 'joint_states', self.on_joint_states, CONTROL_QOS)
+        self.create_subscription(JointState, 'torque_reference', self.on_torque_reference,
+                                 CONTROL_QOS)
+
+    def build(self, overrides):
+        """Validate the control settings (current values with ``overrides``) -> Design."""
+        return control_from(overlay(self, CONTROL_PARAMS, overrides, 'control.')).design(self.rig)
+
+    def on_joint_states(self, msg):
+        """Keep omega_M of the sample until its torque reference arrives."""
+        self.store(self.speeds, msg, 'velocity', 'joint_states')
+
+    def on_torque_reference(self, msg):
+        """Keep T_M' of the sample until its joint state arrives."""
+        self.store(self.references, msg, 'effort', 'torque_reference')
+
+    def store(self, pending, msg, field, topic):
+        """Validate and file one input by stamp, then answer every complete pair."""
+        stamp = stamp_ns(msg)
+        try:
+            pending[stamp] = single_value(msg, MOTOR, field)
+        except ValueError as error:
+            self.diagnostics.count(f'dropped {topic}')
+            self.get_logger().warning(f'{topic} dropped: {error}', throttle_duration_sec=1.0)
+            return
+        if len(pending) > PENDING_LIMIT:
+            del pending[min(pending)]
+            self.diagnostics.count('dropped: unpaired')
+        if stamp in self.speeds and stamp in self.references:
+            self.answer(stamp, self.speeds.pop(stamp), self.references.pop(stamp))
+
+    def answer(self, stamp, omega_M, T_M_ref):
+        """T_M and T_d_hat for one sample."""
+        if stamp == self.last_stamp:  # a re-sent sample: answer it again, state unchanged
+            self.publish(*self.last_outputs)
+            return
+        if self.last_stamp is not None and stamp < self.last_stamp:
+            self.diagnostics.count('dropped: stale sample')
+            return
+        design = self.gate.take()
+        if design is not None:
+            self.rrc.retune(K=design.K, T_q=design.T_q)
+            self.design = design
+        T_M, T_d_hat = self.rrc.update(T_M_ref, omega_M)
+        self.last_stamp = stamp
+        self.last_outputs = (stamp, float(T_M), float(T_d_hat))
+        self.publish(*self.last_outputs)
+        self.diagnostics.sample()
+        self.diagnostics.saturated(abs(T_M) >= self.rig.T_M_max)
+        for stale in [s for s in self.speeds if s < stamp]:
+            del self.speeds[stale]
+        for stale in [s for s in self.references if s < stamp]:
+            del self.references[stale]
+
+    def publish(self, stamp, T_M, T_d_hat):
+        """Publish the answer to sample ``stamp``."""
+        self.command_publisher.publish(joint_message(stamp, [MOTOR], effort=[T_M]))
+        self.estimate_publisher.publish(joint_message(stamp, [MOTOR], effort=[T_d_hat]))
+
+
+def main(args=None):
+    """Console script entry point."""
+    return run(DisturbanceObserverNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

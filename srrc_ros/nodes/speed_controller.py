@@ -1,0 +1,145 @@
+"""
+speed_controller node: the 2-DOF PI speed controller designed for the 1-inertia system.
+
+Subscribes ``joint_states``; publishes ``torque_reference`` (T_M', stamped with the sample it
+answers) and ``speed_reference`` (omega_ref). The reference comes from the built-in profile
+(``reference.*``) or, with ``reference_source: topic``, from ``speed_reference`` messages of
+an operator. Gains left 'auto' follow eq. 17, 18 from the rig parameters.
+"""
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from srrc_ros.core.blocks import SpeedController
+from srrc_ros.core.rig import sample_time
+from srrc_ros.nodes.common import (
+    control_from,
+    CONTROL_PARAMS,
+    CONTROL_QOS,
+    current,
+    declare,
+    DIAGNOSTIC_PARAMS,
+    joint_message,
+    LOAD,
+    LoopDiagnostics,
+    MOTOR,
+    overlay,
+    Param,
+    ParameterGate,
+    profile_from,
+    profile_params,
+    rig_from,
+    RIG_PARAMS,
+    run,
+    single_value,
+    SrrcNode,
+    stamp_ns,
+)
+
+REFERENCE_PARAMS = profile_params('reference') + [
+    Param('reference_source', 'profile', "'profile' (reference.*) or 'topic' (speed_reference)"),
+]
+TUNABLE = CONTROL_PARAMS + REFERENCE_PARAMS
+
+
+class SpeedControllerNode(Node, SrrcNode):
+    """The speed controller as an rclpy node (see module docstring)."""
+
+    def __init__(self, **kwargs):
+        super().__init__('speed_controller', **kwargs)
+        self.init_run_state()
+        declare(self, RIG_PARAMS + TUNABLE + DIAGNOSTIC_PARAMS)
+        self.rig = rig_from(current(self, RIG_PARAMS, 'rig.'))
+        settings = self.build({})
+        self.controller = SpeedController(1.0, 0.0, 0.0, self.rig.T_s, self.rig.T_M_max)
+        self.apply_settings(settings)
+        self.gate = ParameterGate(self, self.build)
+        self.diagnostics = LoopDiagnostics(self, self.rig.T_s)
+        self.first_stamp = None
+        self.last_stamp = None
+        self.last_outputs = None
+        self.topic_reference = 0.0
+        self.torque_publisher = self.create_publisher(JointState, 'torque_reference', CONTROL_QOS)
+        if self.source == 'profile':
+            self.reference_publisher = self.create_publisher(
+                JointState, 'speed_reference', CONTROL_QOS)
+        else:
+            self.create_subscription(JointState, 'speed_reference', self.on_speed_reference,
+                                     CONTROL_QOS)
+        self.create_subscription(JointState, 'joint_states', self.on_joint_states, CONTROL_QOS)
+
+    def build(self, overrides):
+        """Validate control and reference settings (current values with ``overrides``)."""
+        control = control_from(overlay(self, TUNABLE, overrides, 'control.'))
+        design = control.design(self.rig)
+        reference = profile_from(overlay(self, TUNABLE, overrides, 'reference.'), 'reference')
+        source = overrides.get('reference_source',
+                               self.get_parameter('reference_source').value)
+        if source not in ('profile', 'topic'):
+            raise ValueError(f"reference_source must be 'profile' or 'topic', got {source!r}")
+        if hasattr(self, 'source') and source != self.source:
+            raise ValueError('reference_source can only be set at start-up')
+        return control, design, reference, source
+
+    def apply_settings(self, settings):
+        """Take validated settings (at start-up, or at the start of a sample)."""
+        control, design, self.reference, self.source = settings
+        self.feedback = control.feedback
+        self.controller.retune(K_p=design.K_p, K_i=design.K_i, b=design.b)
+        self.design = design
+
+    def on_speed_reference(self, msg):
+        """Operator reference: the newest valid omega_ref is used from the next sample."""
+        try:
+            self.topic_reference = single_value(msg, MOTOR, 'velocity')
+        except ValueError as error:
+            self.diagnostics.count('dropped speed_reference')
+            self.get_logger().warning(f'speed_reference dropped: {error}',
+                                      throttle_duration_sec=1.0)
+
+    def on_joint_states(self, msg):
+        """One sample: T_M' from omega_ref and the fed-back speed."""
+        stamp = stamp_ns(msg)
+        if stamp == self.last_stamp:  # the drive re-sent a sample: answer it again
+            self.publish(*self.last_outputs)
+            return
+        if self.last_stamp is not None and stamp < self.last_stamp:
+            self.diagnostics.count('dropped: stale sample')
+            return
+        try:
+            omega = single_value(msg, MOTOR if self.feedback == 'motor' else LOAD, 'velocity')
+        except ValueError as error:
+            self.diagnostics.count('dropped joint_states')
+            self.get_logger().warning(f'joint_states dropped: {error}', throttle_duration_sec=1.0)
+            return
+        settings = self.gate.take()
+        if settings is not None:
+            self.apply_settings(settings)
+            omega = single_value(msg, MOTOR if self.feedback == 'motor' else LOAD, 'velocity')
+        if self.first_stamp is None:
+            self.first_stamp = stamp
+        if self.source == 'profile':
+            omega_ref = self.reference(sample_time(stamp - self.first_stamp))
+        else:
+            omega_ref = self.topic_reference
+        T_M_ref = float(self.controller.update(omega_ref, omega))
+        self.last_stamp = stamp
+        self.last_outputs = (stamp, omega_ref, T_M_ref)
+        self.publish(*self.last_outputs)
+        self.diagnostics.sample()
+        self.diagnostics.saturated(self.controller.saturated)
+
+    def publish(self, stamp, omega_ref, T_M_ref):
+        """Publish the answer to sample ``stamp``."""
+        self.torque_publisher.publish(joint_message(stamp, [MOTOR], effort=[T_M_ref]))
+        if self.source == 'profile':
+            self.reference_publisher.publish(joint_message(stamp, [MOTOR], velocity=[omega_ref]))
+
+
+def main(args=None):
+    """Console script entry point."""
+    return run(SpeedControllerNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,225 @@
+"""
+srrc-rig: start the whole node suite for one run, show progress, stop it cleanly.
+
+Every node runs as its own process (``python -m srrc_ros.nodes.<node> --ros-args ...``, the
+same command ``ros2 run srrc_ros <node>`` runs), or with ``--single-process`` all in this
+process on one executor. The drive ends the run after ``duration``; then the other nodes get
+SIGINT (the recorder closes its bag). Exit status: 0 when every node ended cleanly, 1 when any
+failed, 2 for an invalid configuration, 130 on Ctrl-C.
+"""
+
+import argparse
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from srrc_ros.core.config import load_experiment
+from srrc_ros.core.rig import ConfigError
+from srrc_ros.tools.common import confine_dds
+
+CONTROLLERS = ('disturbance_observer', 'speed_controller', 'disturbance_injector')
+
+
+def parse_args(argv=None):
+    """Command-line interface."""
+    parser = argparse.ArgumentParser(prog='srrc-rig', description=__doc__.split('\n\n')[0])
+    parser.add_argument('--params', required=True, type=Path, help='ROS 2 parameter file')
+    parser.add_argument('--mode', choices=('lockstep', 'realtime'),
+                        help="drive mode (default: the file's, else lockstep)")
+    parser.add_argument('--duration', type=float, help='run length [s] (default: the file)')
+    parser.add_argument('--bag', type=Path, help='record the run to this bag directory')
+    parser.add_argument('--namespace', default='rig', help='namespace of the suite (rig)')
+    parser.add_argument('--single-process', action='store_true',
+                        help='all nodes in this process on one executor')
+    parser.add_argument('--without', nargs='*', default=[], choices=CONTROLLERS,
+                        help='nodes not to start (e.g. disturbance_observer for plain PI)')
+    parser.add_argument('--use-sim-time', action='store_true',
+                        help='the controllers follow /clock (lockstep)')
+    parser.add_argument('--quiet', action='store_true', help='no per-node log lines')
+    return parser.parse_args(argv)
+
+
+class Plan:
+    """Which nodes run with which ROS arguments."""
+
+    def __init__(self, args):
+        self.args = args
+        self.namespace = '/' + args.namespace.strip('/')
+        self.nodes = [n for n in CONTROLLERS if n not in args.without]
+        if args.bag:
+            self.nodes.insert(0, 'recorder')
+        self.nodes.append('drive')
+        overrides = {}
+        if args.mode:
+            overrides['mode'] = args.mode
+        if args.duration is not None:
+            overrides['duration'] = args.duration
+        overrides['expected_subscribers'] = len(self.nodes) - 1
+        if 'disturbance_injector' not in self.nodes:
+            overrides['require_load_command'] = False
+        if 'disturbance_observer' not in self.nodes:
+            overrides['remap'] = 'motor_torque_command:=torque_reference'
+        self.drive_overrides = overrides
+
+    def ros_args(self, node):
+        """The ``--ros-args`` of one node."""
+        args = ['--ros-args', '-r', f'__ns:={self.namespace}',
+                '--params-file', str(self.args.params.resolve())]
+        overrides = dict(self.drive_overrides) if node == 'drive' else {}
+        remap = overrides.pop('remap', None)
+        if remap:
+            args += ['-r', remap]
+        for name, value in overrides.items():
+            args += ['-p', f'{name}:={value}']
+        if node == 'recorder':
+            args += ['-p', f'bag_path:={self.args.bag.resolve()}']
+        if self.args.use_sim_time and node in CONTROLLERS:
+            args += ['-p', 'use_sim_time:=true']
+        return args
+
+
+def relay(name, stream, quiet, lines):
+    """Print a child's output lines with its name in front; keep the last ones."""
+    for raw in iter(stream.readline, b''):
+        line = raw.decode(errors='replace').rstrip()
+        lines.append(line)
+        del lines[:-20]
+        if not quiet or 'ERROR' in line or 'run finished' in line or 'progress' in line:
+            print(f'[{name}] {line}', flush=True)
+
+
+def run_processes(plan):
+    """Start every node as its own process; return the exit status of the run."""
+    env = confine_dds()
+    env['PYTHONUNBUFFERED'] = '1'
+    children = {}
+    tails = {}
+    try:
+        for node in plan.nodes:
+            command = [sys.executable, '-m', f'srrc_ros.nodes.{node}', *plan.ros_args(node)]
+            child = subprocess.Popen(command, env=env, stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+            children[node] = child
+            tails[node] = []
+            threading.Thread(target=relay, args=(node, child.stdout, plan.args.quiet,
+                                                 tails[node]), daemon=True).start()
+        failed = watch(children)
+    except KeyboardInterrupt:
+        stop(children)
+        print('srrc-rig: interrupted', file=sys.stderr)
+        return 130
+    stop(children)
+    for node, child in children.items():
+        if child.returncode not in (0, -signal.SIGINT):
+            failed.add(node)
+    for node in sorted(failed):
+        print(f'srrc-rig: {node} failed (exit {children[node].returncode}); last lines:\n  '
+              + '\n  '.join(tails[node][-8:]), file=sys.stderr)
+    return 1 if failed else 0
+
+
+def watch(children):
+    """Wait for the drive to finish; a node that dies first fails the run."""
+    drive = children['drive']
+    while drive.poll() is None:
+        early = {n for n, c in children.items() if n != 'drive' and c.poll() is not None}
+        if early:
+            return early
+        time.sleep(0.05)
+    return set() if drive.returncode == 0 else {'drive'}
+
+
+def stop(children, grace=10.0):
+    """SIGINT every running child, then SIGKILL what outlives ``grace`` seconds."""
+    for child in children.values():
+        if child.poll() is None:
+            child.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + grace
+    for child in children.values():
+        try:
+            child.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+
+
+def run_single_process(plan):
+    """All nodes in this process on one executor; return the exit status."""
+    os.environ.update(confine_dds())
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from srrc_ros.nodes import common
+
+    classes = node_classes()
+    rclpy.init(args=['--ros-args', '-r', f'__ns:={plan.namespace}',
+                     '--params-file', str(plan.args.params.resolve())])
+    nodes = {}
+    code = 0
+    try:
+        for name in plan.nodes:
+            overrides = dict(plan.drive_overrides) if name == 'drive' else {}
+            remap = overrides.pop('remap', None)
+            kwargs = {}
+            if name == 'recorder':
+                overrides['bag_path'] = str(plan.args.bag.resolve())
+            if remap:
+                kwargs['cli_args'] = ['--ros-args', '-r', remap]
+            kwargs['parameter_overrides'] = [Parameter(k, value=v) for k, v in overrides.items()]
+            nodes[name] = classes[name](**kwargs)
+        executor = common.make_executor()
+        for node in nodes.values():
+            executor.add_node(node)
+        common.spin_until_done(executor, nodes['drive'].done)
+        code = nodes['drive'].exit_code
+    except ConfigError as error:
+        print(f'srrc-rig: invalid configuration: {error}', file=sys.stderr)
+        code = 2
+    except KeyboardInterrupt:
+        code = 130
+    finally:
+        for node in reversed(list(nodes.values())):
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def node_classes():
+    """The node classes by executable name (imported here: they need rclpy)."""
+    from srrc_ros.nodes.disturbance_injector import DisturbanceInjectorNode
+    from srrc_ros.nodes.disturbance_observer import DisturbanceObserverNode
+    from srrc_ros.nodes.drive import DriveNode
+    from srrc_ros.nodes.recorder import Recorder
+    from srrc_ros.nodes.speed_controller import SpeedControllerNode
+    return {'drive': DriveNode, 'disturbance_observer': DisturbanceObserverNode,
+            'speed_controller': SpeedControllerNode,
+            'disturbance_injector': DisturbanceInjectorNode, 'recorder': Recorder}
+
+
+def main(argv=None):
+    """Console script entry point."""
+    args = parse_args(argv)
+    try:
+        experiment = load_experiment(args.params)  # fail fast, naming the bad value
+    except ConfigError as error:
+        print(f'srrc-rig: invalid configuration in {args.params}: {error}', file=sys.stderr)
+        return 2
+    plan = Plan(args)
+    duration = args.duration if args.duration is not None else experiment.duration
+    print(f"srrc-rig: {', '.join(plan.nodes)} in {plan.namespace}; "
+          f"{args.mode or 'file'} mode, {duration:g} s"
+          + (f', recording to {args.bag}' if args.bag else ''), flush=True)
+    started = time.monotonic()
+    code = run_single_process(plan) if args.single_process else run_processes(plan)
+    print(f'srrc-rig: {"done" if code == 0 else "FAILED"} in {time.monotonic() - started:.1f} s',
+          flush=True)
+    return code
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

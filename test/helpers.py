@@ -1,0 +1,125 @@
+"""Helpers for tests that start ``python -m <module>`` subprocesses with the suite's ROS env.
+
+Plain functions, usable without fixtures; ``conftest.py`` wraps them in fixtures that clean up.
+"""
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+import srrc_ros
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+SHM_PROFILE = REPO_ROOT / 'config' / srrc_ros.FASTDDS_PROFILE
+
+# The environment every ROS process of the suite runs with (conftest puts it in os.environ).
+ROS_ENV_VARS = {'FASTRTPS_DEFAULT_PROFILES_FILE': str(SHM_PROFILE), **srrc_ros.DDS_ENV}
+
+
+def make_ros_env(extra=None):
+    """Return a copy of os.environ with the ROS settings and the repo on PYTHONPATH."""
+    env = srrc_ros.dds_env(os.environ)
+    env.update(ROS_ENV_VARS)
+    env['PYTHONUNBUFFERED'] = '1'
+    path = [str(REPO_ROOT)] + [p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p]
+    env['PYTHONPATH'] = os.pathsep.join(path)
+    if extra:
+        env.update({k: str(v) for k, v in extra.items()})
+    return env
+
+
+def start_module(module, *args, env=None, cwd=None, python=None):
+    """Start ``python -m module *args`` in its own session; output goes to a temp log file.
+
+    Returns the ``subprocess.Popen``; its ``log_path`` attribute names the file that collects
+    stdout and stderr (read it with :func:`process_output`). Stop it with
+    :func:`stop_process`.
+    """
+    return start_command([python or sys.executable, '-m', module, *map(str, args)],
+                         env=env, cwd=cwd)
+
+
+def start_command(argv, env=None, cwd=None):
+    """Start an arbitrary command like :func:`start_module` does."""
+    fd, log_path = tempfile.mkstemp(prefix='srrc-proc-', suffix='.log')
+    with os.fdopen(fd, 'wb') as log:
+        proc = subprocess.Popen(
+            [str(a) for a in argv], env=env if env is not None else make_ros_env(),
+            cwd=cwd or REPO_ROOT, stdin=subprocess.DEVNULL, stdout=log,
+            stderr=subprocess.STDOUT, start_new_session=True)
+    proc.log_path = Path(log_path)
+    return proc
+
+
+def process_output(proc):
+    """Return everything the process started by :func:`start_module` has printed so far."""
+    try:
+        return proc.log_path.read_text(errors='replace')
+    except FileNotFoundError:
+        return ''
+
+
+def wait_for_output(proc, text, timeout=30.0, poll=0.05):
+    """Wait until ``text`` appears in the process output; return True, or False on timeout/exit."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if text in process_output(proc):
+            return True
+        if proc.poll() is not None:
+            return text in process_output(proc)
+        time.sleep(poll)
+    return False
+
+
+def _signal_group(proc, sig):
+    try:
+        os.killpg(proc.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def stop_process(proc, sigint_timeout=10.0, kill_timeout=5.0):
+    """Stop a process (and its session's children): SIGINT, then SIGKILL. Return its exit code.
+
+    A ROS node's ``main()`` turns SIGINT into a clean shutdown, so a well-behaved node exits
+    within ``sigint_timeout``; the whole process group is killed if it does not.
+    """
+    if proc.poll() is None:
+        _signal_group(proc, signal.SIGINT)
+        try:
+            proc.wait(timeout=sigint_timeout)
+        except subprocess.TimeoutExpired:
+            pass
+    # Children left behind in the group (e.g. nodes started by a launcher) go too.
+    _signal_group(proc, signal.SIGKILL)
+    try:
+        proc.wait(timeout=kill_timeout)
+    except subprocess.TimeoutExpired:
+        pass
+    return proc.returncode
+
+
+def run_module(module, *args, timeout=120.0, env=None, cwd=None, check=False):
+    """Run ``python -m module *args`` to completion and return a ``CompletedProcess``.
+
+    stdout and stderr are captured as text. On timeout the process group is stopped
+    (SIGINT, then SIGKILL) and ``subprocess.TimeoutExpired`` is raised with the output so far.
+    """
+    proc = start_module(module, *args, env=env, cwd=cwd)
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        stop_process(proc)
+        raise subprocess.TimeoutExpired(proc.args, timeout, output=process_output(proc))
+    finally:
+        out = process_output(proc)
+        proc.log_path.unlink(missing_ok=True)
+    result = subprocess.CompletedProcess(proc.args, proc.returncode, stdout=out, stderr='')
+    if check and result.returncode != 0:
+        raise AssertionError(
+            f'{module} exited with {result.returncode}; output:\n{out}')
+    return result

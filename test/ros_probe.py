@@ -1,0 +1,46 @@
+"""A test-side rclpy node that records what the suite publishes, in its own context."""
+
+import time
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+
+class TopicProbe:
+    """Subscribe to ``topics`` ({name: message class}); messages land in ``messages[name]``."""
+
+    def __init__(self, topics, name='probe', depth=1000):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.messages = {topic: [] for topic in topics}
+        qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+        for topic, msg_type in topics.items():
+            self.node.create_subscription(
+                msg_type, topic, lambda msg, t=topic: self.messages[t].append(msg), qos)
+
+    def publisher(self, topic, msg_type):
+        """A publisher in the probe's node."""
+        return self.node.create_publisher(msg_type, topic, 10)
+
+    def spin_until(self, predicate, timeout):
+        """Spin until ``predicate()`` holds; return whether it did before ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        return predicate()
+
+    def spin_for(self, seconds):
+        """Spin for a while."""
+        self.spin_until(lambda: False, seconds)
+
+    def close(self):
+        """Tear down the probe's node and context."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
