@@ -35,7 +35,7 @@ def make_bag(path):
 
 def test_replay_reproduces_messages_and_clock(tmp_path):
     import rclpy
-    from rclpy.experimental import EventsExecutor
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
@@ -49,9 +49,16 @@ def test_replay_reproduces_messages_and_clock(tmp_path):
     for topic in ('/rig/joint_states', '/rig2/motor_torque_command'):
         node.create_subscription(JointState, topic, got[topic].append, qos, raw=True)
     node.create_subscription(Clock, '/clock', got['/clock'].append, qos)
-    executor = EventsExecutor(context=context)
+    executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
+
+    def spin():
+        try:
+            executor.spin()
+        except rclpy.executors.ExternalShutdownException:
+            pass
+
+    spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
     try:
         proc = helpers.start_module(
@@ -69,6 +76,7 @@ def test_replay_reproduces_messages_and_clock(tmp_path):
         rclpy.try_shutdown(context=context)
         spinner.join(timeout=5)
         node.destroy_node()
+    assert len(got['/rig/joint_states']) == N, {k: len(v) for k, v in got.items()}
     assert got['/rig/joint_states'] == sent['/rig/joint_states']
     assert got['/rig2/motor_torque_command'] == sent['/rig/motor_torque_command']
     clock_ns = [c.clock.sec * 10**9 + c.clock.nanosec for c in got['/clock']]

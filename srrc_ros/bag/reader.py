@@ -3,10 +3,12 @@
 Decoding: ``decoder='mcap_ros2'`` uses ``mcap_ros2.decoder`` (pure Python, builds the types from
 the ``ros2msg`` schema stored in the bag), so a bag can be analysed on a machine without the
 message packages; ``decoder='rclpy'`` uses ``rclpy.serialization.deserialize_message`` with the
-installed message class (C speed, about 20x faster; needs no running ROS graph nor
-``rclpy.init``); ``'auto'`` (default) takes rclpy when the class imports, else mcap_ros2. Records are read sequentially with ``mcap.stream_reader``, which
-also makes a file cut off by SIGKILL (no summary, no footer) readable up to its last complete
-chunk; ``recover()`` rewrites such a file into a valid bag.
+installed message class (needs no running ROS graph nor ``rclpy.init``; measured here at about
+the same speed, ~0.1 ms per JointState, as most of the time goes into building Python message
+objects); ``'auto'`` (default) takes rclpy when the class imports, else mcap_ros2. Records are
+read sequentially with ``mcap.stream_reader``, which also makes a file cut off by SIGKILL (no
+summary, no footer) readable up to its last complete chunk; ``recover()`` rewrites such a file
+into a valid bag.
 
 Node parameters are stored by the recorder as metadata records ``params:<node>`` whose values
 are JSON; ``Bag.params`` holds them decoded and ``Bag.param()`` finds a name on any node.
@@ -186,7 +188,7 @@ class Bag:
         return (self.end_ns - self.start_ns) * 1e-9
 
     def param(self, name, default=None, node=None):
-        """Return parameter ``name`` (e.g. ``'rig.K_s'``) from ``node`` or the first node having it.
+        """Return parameter ``name`` (e.g. ``'rig.K_s'``) of ``node`` or of the first node with it.
 
         Node names are tried in sorted order; ``node`` may be a fully-qualified name or a
         basename.

@@ -145,18 +145,12 @@ class DriveNode(LifecycleNode, SrrcNode):
         self.sent_wall_ns = {}
         self.latched_fault = None
         self.watchdog_tripped = False
-        steady = Clock(clock_type=STEADY)
-        if self.lockstep:
-            self.waiting_since = None
-            self.ready_since = None
-            loop = self.create_timer(0.01, self.lockstep_supervisor, clock=steady)
-        else:
-            self.last_sample_stamp = None
-            self.newest = {MOTOR: None, LOAD: None}
-            self.last_fresh_wall_ns = time.monotonic_ns()
-            self.start_wall_ns = time.monotonic_ns()
-            loop = self.create_timer(self.rig.T_s, self.realtime_tick, clock=steady)
-        self.loop_timers.append(loop)
+        self.started = False
+        self.ready_since = None
+        self.waiting_since = None
+        self.last_progress_ns = time.monotonic_ns()
+        self.loop_timers.append(self.create_timer(0.01, self.supervise, clock=Clock(
+            clock_type=STEADY)))
         self.get_logger().info(f"active: {self.settings['mode']} at T_s = {self.rig.T_s} s, "
                                f"backend {self.settings['backend']}")
         return TransitionCallbackReturn.SUCCESS
@@ -236,17 +230,22 @@ class DriveNode(LifecycleNode, SrrcNode):
 
     # lockstep -------------------------------------------------------------------------------
 
-    def lockstep_supervisor(self):
-        """Start the run when the graph is up; re-send or fail on an unanswered sample."""
+    def supervise(self):
+        """
+        Every 10 ms: start the run once the graph is matched; report progress; in lockstep
+        re-send an unanswered sample, or fail after ``lockstep_timeout``.
+        """
         now = time.monotonic_ns()
-        if self.waiting_since is None and self.k == 0:
+        if not self.started:
             if self.ready_since is None and self.graph_ready():
                 self.ready_since = now
             if self.ready_since is not None and (
                     now - self.ready_since >= self.settings['start_delay'] * NS_PER_S):
-                self.publish_sample()
+                self.start_run(now)
             return
-        if self.waiting_since is None:
+        if now - self.last_progress_ns >= 2 * NS_PER_S:
+            self.report_progress(now)
+        if not self.lockstep or self.waiting_since is None:
             return
         waited = (now - self.waiting_since) * 1e-9
         if waited > self.settings['lockstep_timeout']:
@@ -262,6 +261,28 @@ class DriveNode(LifecycleNode, SrrcNode):
         elif now - self.last_send_ns > self.settings['resend_interval'] * NS_PER_S:
             self.diagnostics.count('resent')
             self.send(self.last_sample)
+
+    def start_run(self, now):
+        """Sample 0 (lockstep) or the first wall-clock tick (realtime)."""
+        self.started = True
+        self.start_wall_ns = now
+        if self.lockstep:
+            self.publish_sample()
+            return
+        self.last_sample_stamp = None
+        self.newest = {MOTOR: None, LOAD: None}
+        self.last_fresh_wall_ns = None  # the watchdog is armed by the first command
+        self.loop_timers.append(self.create_timer(self.rig.T_s, self.realtime_tick,
+                                                  clock=Clock(clock_type=STEADY)))
+
+    def report_progress(self, now):
+        """Log samples done and the rate (the launcher shows these lines)."""
+        elapsed = (now - self.start_wall_ns) * 1e-9
+        total = f' of {self.num_samples}' if self.settings['duration'] else ''
+        self.get_logger().info(f'progress: sample {self.k}{total}, '
+                               f'{self.k * self.rig.T_s:.2f} s of rig time, '
+                               f'{self.k / max(elapsed, 1e-9):.0f} samples/s')
+        self.last_progress_ns = now
 
     def graph_ready(self):
         """True when the command publishers and the expected subscribers are matched."""
@@ -358,8 +379,10 @@ class DriveNode(LifecycleNode, SrrcNode):
                     self.diagnostics.set_fault('watchdog', None)
                     self.backend.enable()
                     self.get_logger().info('motor commands are back: watchdog released')
-            else:
-                self.diagnostics.count('missed')
+            elif self.last_fresh_wall_ns is not None:
+                self.diagnostics.count('missed')  # hold the last command for one more period
+        if self.last_fresh_wall_ns is None:
+            return (0.0, 0.0)  # no command yet: zero torque
         silent = (now_wall - self.last_fresh_wall_ns) * 1e-9
         if not self.watchdog_tripped and silent > self.settings['command_timeout']:
             self.watchdog_tripped = True
@@ -382,8 +405,9 @@ class DriveNode(LifecycleNode, SrrcNode):
         self.stop_loop()
         self.diagnostics.values['samples published'] = self.k
         self.diagnostics.publish()
+        elapsed = (time.monotonic_ns() - self.start_wall_ns) * 1e-9 if self.started else 0.0
         self.get_logger().info(f'run finished after {self.k} samples '
-                               f'({self.k * self.rig.T_s:.3f} s of rig time)')
+                               f'({self.k * self.rig.T_s:.3f} s of rig time) in {elapsed:.2f} s')
         self.finish(code)
 
 

@@ -5,8 +5,9 @@
 Messages are published as the recorded CDR bytes (``Publisher.publish(bytes)`` publishes a
 serialized message without re-serialization), spaced like their log times divided by ``R``
 (``--rate 0``: as fast as possible). ``/clock`` (rosgraph_msgs/Clock) carries the bag's log
-times at ``--clock-hz`` and always just before a message whose time advanced, so nodes with
-``use_sim_time:=true`` see the recorded time line. A recorded ``/clock`` is not replayed (the
+times: just before every message whose log time is later than the last clock sent, and at
+``--clock-hz`` (bag time) while waiting between messages, so nodes with ``use_sim_time:=true``
+see the recorded time line. A recorded ``/clock`` is not replayed (the
 generated one replaces it) unless named in ``--topics``.
 """
 
@@ -78,6 +79,7 @@ class Replayer:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if all(p.get_subscription_count() > 0 for p in self.publishers.values()):
+                time.sleep(0.2)   # let the reliable endpoints finish matching
                 return True
             time.sleep(0.02)
         return False
@@ -95,6 +97,7 @@ class Replayer:
         last = self.messages[-1].log_time_ns
         wall0 = time.monotonic()
         next_clock = first
+        last_clock = -1
         next_report = wall0 + 1.0
         count = 0
         for msg in self.messages:
@@ -105,6 +108,7 @@ class Replayer:
                     while (self.clock_pub is not None and next_clock < msg.log_time_ns
                            and delay > 0):
                         self._clock(next_clock)
+                        last_clock = next_clock
                         next_clock += self.clock_period_ns
                         delay = (wall0 + (msg.log_time_ns - first) * 1e-9 / self.rate
                                  - time.monotonic())
@@ -113,9 +117,10 @@ class Replayer:
                             time.sleep(step)
                     if delay > 0:
                         time.sleep(delay)
-            if self.clock_pub is not None and msg.log_time_ns >= next_clock:
+            if self.clock_pub is not None and msg.log_time_ns > last_clock:
                 self._clock(msg.log_time_ns)
-                next_clock = msg.log_time_ns + self.clock_period_ns
+                last_clock = msg.log_time_ns
+                next_clock = max(next_clock, msg.log_time_ns + self.clock_period_ns)
             self.publishers[msg.topic].publish(msg.data)
             self.published[msg.topic] += 1
             count += 1

@@ -14,8 +14,11 @@ from pathlib import Path
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
+
+import yaml
 
 from srrc_ros.core.config import load_experiment
 from srrc_ros.core.rig import ConfigError
@@ -65,20 +68,37 @@ class Plan:
             overrides['remap'] = 'motor_torque_command:=torque_reference'
         self.drive_overrides = overrides
 
+    def overrides(self, node):
+        """Parameters this run sets on ``node`` over the file's values."""
+        overrides = {k: v for k, v in self.drive_overrides.items() if k != 'remap'} if (
+            node == 'drive') else {}
+        if node == 'recorder':
+            overrides['bag_path'] = str(self.args.bag.resolve())
+        if self.args.use_sim_time and node in CONTROLLERS:
+            overrides['use_sim_time'] = True
+        return overrides
+
+    def write_overrides(self, directory):
+        """
+        Write the run's overrides as a second parameter file and return its path.
+
+        ``-p name:=value`` would lose against the file's ``/**/drive`` section (rcl gives
+        node-specific keys precedence over ``-p``); a later file with the same key wins.
+        """
+        document = {f'/**/{node}': {'ros__parameters': self.overrides(node)}
+                    for node in self.nodes if self.overrides(node)}
+        path = Path(directory) / 'srrc_rig_overrides.yaml'
+        path.write_text(yaml.safe_dump(document))
+        self.overrides_file = path
+        return path
+
     def ros_args(self, node):
         """The ``--ros-args`` of one node."""
         args = ['--ros-args', '-r', f'__ns:={self.namespace}',
-                '--params-file', str(self.args.params.resolve())]
-        overrides = dict(self.drive_overrides) if node == 'drive' else {}
-        remap = overrides.pop('remap', None)
-        if remap:
-            args += ['-r', remap]
-        for name, value in overrides.items():
-            args += ['-p', f'{name}:={value}']
-        if node == 'recorder':
-            args += ['-p', f'bag_path:={self.args.bag.resolve()}']
-        if self.args.use_sim_time and node in CONTROLLERS:
-            args += ['-p', 'use_sim_time:=true']
+                '--params-file', str(self.args.params.resolve()),
+                '--params-file', str(self.overrides_file)]
+        if node == 'drive' and 'remap' in self.drive_overrides:
+            args += ['-r', self.drive_overrides['remap']]
         return args
 
 
@@ -162,14 +182,10 @@ def run_single_process(plan):
     code = 0
     try:
         for name in plan.nodes:
-            overrides = dict(plan.drive_overrides) if name == 'drive' else {}
-            remap = overrides.pop('remap', None)
-            kwargs = {}
-            if name == 'recorder':
-                overrides['bag_path'] = str(plan.args.bag.resolve())
-            if remap:
-                kwargs['cli_args'] = ['--ros-args', '-r', remap]
-            kwargs['parameter_overrides'] = [Parameter(k, value=v) for k, v in overrides.items()]
+            kwargs = {'parameter_overrides': [Parameter(k, value=v)
+                                              for k, v in plan.overrides(name).items()]}
+            if name == 'drive' and 'remap' in plan.drive_overrides:
+                kwargs['cli_args'] = ['--ros-args', '-r', plan.drive_overrides['remap']]
             nodes[name] = classes[name](**kwargs)
         executor = common.make_executor()
         for node in nodes.values():
@@ -215,7 +231,9 @@ def main(argv=None):
           f"{args.mode or 'file'} mode, {duration:g} s"
           + (f', recording to {args.bag}' if args.bag else ''), flush=True)
     started = time.monotonic()
-    code = run_single_process(plan) if args.single_process else run_processes(plan)
+    with tempfile.TemporaryDirectory(prefix='srrc-rig-') as directory:
+        plan.write_overrides(directory)
+        code = run_single_process(plan) if args.single_process else run_processes(plan)
     print(f'srrc-rig: {"done" if code == 0 else "FAILED"} in {time.monotonic() - started:.1f} s',
           flush=True)
     return code

@@ -1,0 +1,1 @@
+"""Benchmark pieces: the bare rclpy echo floor and the plain-Python reference loop."""
