@@ -1,6 +1,6 @@
-# The paper's rig (Hori, Sawada, Chun, Table I) with its slow resonance ratio controller.
-# Command response: omega_ref = 10 rad/s at t = 0; disturbance response: 2 N m from the
-# load-side motor at t = 0.5 s (Fig. 9 runs the two separately; here they follow each other).
+# The paper's rig (Hori, Sawada, Chun, Table I) with its slow resonance ratio control (K = 2.368, omega_q = 1.7 omega_a).
+# Command response: omega_ref = 10 rad/s at t = 0 (Fig. 9); disturbance response: 2 N m from
+# the load-side motor, here at t = 0.5 s once the command response has settled.
 /**:
   ros__parameters:
     rig:
@@ -10,8 +10,8 @@
       T_M_max: 3.84       # motor torque limit [N m]
       T_s: 0.001          # control period [s]
     control:
-      K: 2.368            # R/R0 (Table I)
-      T_q: auto           # eq. 15 gives omega_q = 1.67 omega_a (Table I: 1.7)
+      K: 2.368            # Table I
+      omega_q_ratio: 1.7  # Table I; eq. 15 gives 1.669 (T_q: auto uses it exactly)
       K_p: 0.535          # Table I
       K_i: 17.71          # Table I
       b: 0.0              # I-P, as in the experiments

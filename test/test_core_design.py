@@ -123,13 +123,17 @@ def test_dc_gain_is_one_inertia(K):
     for rig in (TABLE1, normalized_rig(0.2)):
         J = rig.J_M0 + rig.J_L
         omega_a = d.anti_resonance(rig.J_L, rig.K_s)
-        for T_q in T_QS:
+        for T_q in T_QS[:-1]:  # every finite T_q: Q(0) = 1
             # omega -> 0: far below omega_a and 1/T_q (the error of omega G falls like omega).
             slowest = max(1.0 / omega_a, T_q if math.isfinite(T_q) else 0.0)
             omega = np.array([1e-6, 1e-7, 1e-8]) / slowest
             G_M, G_L = d.speed_response(omega, rig.J_M0, rig.J_L, rig.K_s, K, T_q)
             assert_allclose(1j * omega * G_L, 1.0 / J, rtol=1e-6)
             assert_allclose(1j * omega * G_M, 1.0 / J, rtol=1e-6)
+        # Q = 0 (T_q = inf) never estimates: alpha alone gives eq. 12's DC gain (1+R)/(1+R0).
+        R0 = rig.J_L / rig.J_M0
+        _, G_L = d.speed_response([1e-8 * omega_a], rig.J_M0, rig.J_L, rig.K_s, K, math.inf)
+        assert_allclose(1j * 1e-8 * omega_a * G_L, (1 + K * R0) / (1 + R0) / J, rtol=1e-6)
 
 
 def test_limits_eq11_eq12():
@@ -187,15 +191,21 @@ def test_loop_response_closed_loop_against_algebra():
 
 def test_sampled_loop_tends_to_continuous_loop():
     # As T_s -> 0 the exact sampled loop approaches the continuous one with a T_s/2 delay.
+    # The remaining difference (the discrete observer and PI) is first order in T_s.
     omega = np.logspace(0, 3, 60)
-    for T_s, tol in ((1e-4, 3e-2), (1e-5, 3e-3)):
+    errors = []
+    for T_s in (1e-5, 1e-6):
         rig = RigParams(J_M0=TABLE1.J_M0, J_L=TABLE1.J_L, K_s=TABLE1.K_s, C_s=0.01, B_M=1e-3,
                         T_s=T_s)
         out = d.design(rig, 5.0, b=0.5)
         sampled = sampled_loop_response(omega, rig, rig, out)
         continuous = loop_response(omega, rig, rig, out, delay=T_s / 2)
-        for key in ('omega_L/omega_ref', 'omega_L/T_L', 'omega_L/T_M_ref'):
-            assert_allclose(sampled[key], continuous[key], rtol=tol, err_msg=key)
+        errors.append([np.max(np.abs(sampled[key] / continuous[key] - 1))
+                       for key in ('omega_L/omega_ref', 'omega_L/T_L', 'omega_L/T_M_ref')])
+    errors = np.array(errors)
+    assert np.all(errors[0] < 1.5e-2)  # measured 0.5-1.0 % at T_s = 10 us
+    assert np.all(errors[1] < 1.5e-3)
+    assert np.all((errors[0] / errors[1] > 8) & (errors[0] / errors[1] < 12))
 
 
 def test_largest_feasible_K():

@@ -128,7 +128,8 @@ def test_type_hash_matches_rmw():
 
 def test_sigkill_leaves_readable_chunks(tmp_path, start_module_process, run_module):
     bag, rec, publisher = run_recording(tmp_path, start_module_process, run_module, 3.0)
-    time.sleep(3.0)   # a few chunks (chunk_period_s = 1 s) are on disk by now
+    assert helpers.wait_for_output(rec, 'stored', timeout=20), helpers.process_output(rec)
+    time.sleep(2.5)   # a few chunks (chunk_period_s = 1 s) are on disk by now
     rec.send_signal(signal.SIGKILL)
     rec.wait(timeout=10)
     publisher_counts(publisher)

@@ -12,6 +12,16 @@ into a valid bag.
 
 Node parameters are stored by the recorder as metadata records ``params:<node>`` whose values
 are JSON; ``Bag.params`` holds them decoded and ``Bag.param()`` finds a name on any node.
+
+Known rmw_fastrtps padding quirk: a JointState with empty arrays (the suite's command topics
+fill only ``effort``) is sent by rmw_fastrtps_cpp (Jazzy) with 8 trailing bytes after the
+message, because its serialized-size estimate counts alignment padding of the empty double
+sequences. The recorder stores the bytes as received, so bags carry them. rclpy and
+``mcap_ros2`` ignore trailing bytes; ``rosbags``' strict ``deserialize_cdr`` (what
+``AnyReader.deserialize`` calls) rejects more than 3 spare bytes. With rosbags, decode such
+messages with the message definition's ``deserialize_cdr_le(raw[4:], 0, msgdef.cls,
+typestore)`` (skipping the 4-byte CDR header), which returns the message and the end position
+and lets the caller bound the excess (see ``test/test_recorder.py``).
 """
 
 import dataclasses
@@ -238,7 +248,8 @@ class Bag:
     def joint_states(self, topic):
         """Return one JointState topic as numpy arrays (empty dict if the topic is absent).
 
-        :returns: ``{'stamp': (N,) s, 'log_time': (N,) s, 'name': list[str],
+        :returns: ``{'stamp': (N,) s, 'stamp_ns': (N,) int64 ns, 'log_time': (N,) s,
+            'name': list[str],
             'position': (N, k) rad, 'velocity': (N, k) rad/s, 'effort': (N, k) N·m,
             'frame_id': list[str]}``; a field missing in a message is NaN.
         """
@@ -250,12 +261,13 @@ class Bag:
         names = list(msgs[0][2].name) if n else []
         width = max([len(names)] + [max(len(m.position), len(m.velocity), len(m.effort))
                                     for _, _, m in msgs])
-        out = {'stamp': np.empty(n), 'log_time': np.empty(n), 'name': names,
-               'frame_id': []}
+        out = {'stamp': np.empty(n), 'stamp_ns': np.empty(n, dtype=np.int64),
+               'log_time': np.empty(n), 'name': names, 'frame_id': []}
         for field in ('position', 'velocity', 'effort'):
             out[field] = np.full((n, width), np.nan)
         for i, (log_ns, _, msg) in enumerate(msgs):
             out['stamp'][i] = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            out['stamp_ns'][i] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             out['log_time'][i] = log_ns * 1e-9
             out['frame_id'].append(msg.header.frame_id)
             for field in ('position', 'velocity', 'effort'):

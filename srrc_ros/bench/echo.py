@@ -61,7 +61,7 @@ class Source(Node):
     def __init__(self, samples, warmup, relays=2):
         super().__init__('echo_source')
         from rclpy.task import Future
-        self.samples, self.warmup, self.relays = samples, warmup, relays
+        self.samples, self.warmup, self.relays = samples, max(1, warmup), relays
         self.done = Future()
         self.k = 0
         self.started = None
@@ -74,9 +74,16 @@ class Source(Node):
         self.create_subscription(JointState, TOPICS[-1], self.on_answer, qos())
         self.timer = self.create_timer(0.05, self.wait_for_graph)
         self.ready_since = None
+        self.sent = None
+        self.resent = 0
 
     def wait_for_graph(self):
         """Start (from inside the executor) once the relays are matched and settled."""
+        if self.sent is not None:  # running: re-send a sample lost before the graph matched
+            if time.monotonic() - self.sent > 0.5:
+                self.resent += 1
+                self.publish_sample()
+            return
         matched = (self.publisher.get_subscription_count() >= 1
                    and self.count_publishers(self.resolve_topic_name(TOPICS[-1])) >= 1)
         if not matched:
@@ -85,7 +92,6 @@ class Source(Node):
         if self.ready_since is None:
             self.ready_since = now
         elif now - self.ready_since > 0.3:
-            self.timer.cancel()
             self.publish_sample()
 
     def publish_sample(self):
@@ -93,6 +99,7 @@ class Source(Node):
         stamp = self.msg.header.stamp
         stamp.sec, stamp.nanosec = divmod(self.k * 1_000_000, 1_000_000_000)
         self.msg.velocity[0] = float(self.k)
+        self.sent = time.monotonic()
         self.publisher.publish(self.msg)
 
     def on_answer(self, msg):
@@ -102,10 +109,11 @@ class Source(Node):
         self.k += 1
         if self.k == self.warmup:
             self.started = time.perf_counter()
+            self.timer.cancel()  # no re-sends (nor their timer) inside the timed part
         if self.k >= self.warmup + self.samples:
             seconds = time.perf_counter() - self.started
             self.done.set_result({'samples': self.samples, 'seconds': seconds,
-                                  'rate': self.samples / seconds})
+                                  'rate': self.samples / seconds, 'resent': self.resent})
             return
         self.publish_sample()
 

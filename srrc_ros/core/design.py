@@ -126,6 +126,19 @@ def plant_response(omega, J_M0, J_L, K_s):
     return (J_L * s * s + K_s) / (s * (J_M0 * J_L * s * s + K_s * (J_M0 + J_L)))
 
 
+def torque_reference_limit(T_M_max, K, alpha):
+    """
+    Output limit of the speed controller's T_M' [N m] for a motor torque limit ``T_M_max``.
+
+    ``T_M' = (T_M - (1 - K) T_d_hat) / alpha``, so while T_M and the estimate T_d_hat both stay
+    within the torque limit, T_M' can need up to ``T_M_max (1 + |K - 1|) / alpha`` (e.g. a
+    steady load torque under resonance ratio control needs ``T_M' = K T_L / alpha``). A
+    tighter limit would hold the loop off its steady state; the motor torque itself is
+    limited after the feedback (Fig. 4). K = 1 gives ``T_M_max``.
+    """
+    return T_M_max * (1.0 + abs(K - 1.0)) / alpha
+
+
 @dataclass(frozen=True)
 class Design:
     """

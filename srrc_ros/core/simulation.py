@@ -14,6 +14,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from srrc_ros.core.blocks import ResonanceRatioControl, SpeedController
+from srrc_ros.core.design import torque_reference_limit
 from srrc_ros.core.plant import TwoInertiaPlant
 from srrc_ros.core.rig import sample_time
 
@@ -54,8 +55,9 @@ class ClosedLoop:
 
     def __init__(self, nominal, design, feedback='motor'):
         self.feedback = feedback
-        self.speed = SpeedController(design.K_p, design.K_i, design.b, nominal.T_s,
-                                     nominal.T_M_max)
+        self.speed = SpeedController(
+            design.K_p, design.K_i, design.b, nominal.T_s,
+            torque_reference_limit(nominal.T_M_max, design.K, design.alpha))
         self.rrc = ResonanceRatioControl(nominal.J_M0, nominal.J_L, design.K, design.T_q,
                                          nominal.T_s, nominal.T_M_max)
 

@@ -37,9 +37,12 @@ from srrc_ros.core.rig import ConfigError, NS_PER_S, RigParams
 
 MOTOR, LOAD = 'motor', 'load'
 
-# Control topics: reliable (lockstep must not lose a sample), shallow (never a backlog that
-# would feed a drive old commands).
+# Control topics are reliable (lockstep must not lose a sample). Subscriptions are shallow, so
+# a node never works through a backlog of old samples; publishers keep 100 ms of history at
+# 1 kHz, so a slower reader such as the recorder loses nothing while it catches up.
 CONTROL_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_LAST)
+PUBLISH_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR

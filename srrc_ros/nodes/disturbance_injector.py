@@ -22,6 +22,7 @@ from srrc_ros.nodes.common import (
     ParameterGate,
     profile_from,
     profile_params,
+    PUBLISH_QOS,
     rig_from,
     RIG_PARAMS,
     run,
@@ -46,7 +47,7 @@ class DisturbanceInjectorNode(Node, SrrcNode):
         self.first_stamp = None
         self.last_stamp = None
         self.last_torque = 0.0
-        self.publisher = self.create_publisher(JointState, 'load_torque_command', CONTROL_QOS)
+        self.publisher = self.create_publisher(JointState, 'load_torque_command', PUBLISH_QOS)
         self.create_subscription(JointState, 'joint_states', self.on_joint_states, CONTROL_QOS)
 
     def build(self, overrides):

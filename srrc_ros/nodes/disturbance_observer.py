@@ -23,6 +23,7 @@ from srrc_ros.nodes.common import (
     MOTOR,
     overlay,
     ParameterGate,
+    PUBLISH_QOS,
     rig_from,
     RIG_PARAMS,
     run,
@@ -53,9 +54,9 @@ class DisturbanceObserverNode(Node, SrrcNode):
         self.last_stamp = None
         self.last_outputs = None
         self.command_publisher = self.create_publisher(
-            JointState, 'motor_torque_command', CONTROL_QOS)
+            JointState, 'motor_torque_command', PUBLISH_QOS)
         self.estimate_publisher = self.create_publisher(
-            JointState, 'disturbance_estimate', CONTROL_QOS)
+            JointState, 'disturbance_estimate', PUBLISH_QOS)
         self.create_subscription(JointState, 'joint_states', self.on_joint_states, CONTROL_QOS)
         self.create_subscription(JointState, 'torque_reference', self.on_torque_reference,
                                  CONTROL_QOS)

@@ -40,6 +40,7 @@ from srrc_ros.nodes.common import (
     LoopDiagnostics,
     MOTOR,
     Param,
+    PUBLISH_QOS,
     rig_from,
     RIG_PARAMS,
     run,
@@ -124,8 +125,8 @@ class DriveNode(LifecycleNode, SrrcNode):
             self.get_logger().error(f'configure failed: {error}')
             return TransitionCallbackReturn.FAILURE
         self.diagnostics = LoopDiagnostics(self, self.rig.T_s)
-        self.state_publisher = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
-        self.clock_publisher = self.create_publisher(ClockMessage, '/clock', CONTROL_QOS)
+        self.state_publisher = self.create_publisher(JointState, 'joint_states', PUBLISH_QOS)
+        self.clock_publisher = self.create_publisher(ClockMessage, '/clock', PUBLISH_QOS)
         self.create_subscription(JointState, 'motor_torque_command', self.on_motor_command,
                                  CONTROL_QOS)
         self.create_subscription(JointState, 'load_torque_command', self.on_load_command,
@@ -232,8 +233,10 @@ class DriveNode(LifecycleNode, SrrcNode):
 
     def supervise(self):
         """
-        Every 10 ms: start the run once the graph is matched; report progress; in lockstep
-        re-send an unanswered sample, or fail after ``lockstep_timeout``.
+        Start, watch and report the run (every 10 ms).
+
+        Starts once the graph is matched; logs progress; in lockstep re-sends an unanswered
+        sample and fails after ``lockstep_timeout``.
         """
         now = time.monotonic_ns()
         if not self.started:

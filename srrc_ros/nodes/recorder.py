@@ -15,6 +15,27 @@ Executor (parameter ``executor``):
   ``publication_sequence_number`` are reported as drops in /diagnostics. Enough for one or two
   1 kHz topics, not for the whole suite.
 
+Start-up order (parameters ``drive_topics``, ``wait_for_topics``, ``match_timeout_s``): the
+drive's topics (``joint_states`` and ``/clock`` by default) are subscribed last, only once
+every other recorded topic is matched: a publisher of a drive topic is in the graph (so the
+drive, which ``srrc-rig`` starts after everything else, is up), and every other topic that has
+publishers in the graph has all of them matched by the recorder's subscription
+(``Subscription.get_publisher_count()`` against the graph's ``count_publishers``, not counting
+best-effort publishers, which a reliable subscription never matches). A topic nobody publishes
+(``speed_reference`` when the speed controller takes its reference from that topic, and no
+operator publishes yet) is not waited for. ``wait_for_topics`` replaces the automatic set by
+an explicit list that must each have >= 1 matched publisher (useful when a node may come up
+after the drive). In lockstep the drive waits until ``expected_subscribers`` joint_states
+subscribers are matched, so it cannot publish sample 0 before the recorder has matched every
+controller's publisher, and nothing of a run is lost (publishers keep 100 samples of reliable
+history for a recorder that lags). After ``match_timeout_s`` (10 s) the drive topics are
+subscribed anyway and the topics still unmatched are named in a warning.
+
+Known rmw_fastrtps padding quirk: JointStates with empty arrays arrive with 8 trailing bytes
+past the message (rmw_fastrtps_cpp counts alignment padding of the empty double sequences in
+its serialized size). They are stored as received; see ``srrc_ros.bag.reader`` for reading
+them with ``rosbags``, whose strict ``deserialize_cdr`` rejects them.
+
 Before and while recording, the recorder discovers the nodes in its namespace and fetches all
 their parameters (rcl_interfaces ``list_parameters`` / ``get_parameters``, asynchronously with a
 timeout), and writes them as metadata records ``params:<fully-qualified node name>`` (values
@@ -29,7 +50,7 @@ import signal
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rcl_interfaces.srv import GetParameters, ListParameters
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -45,6 +66,7 @@ from srrc_ros.bag.writer import BagWriter, package_version
 DEFAULT_TOPICS = (
     'joint_states', 'speed_reference', 'torque_reference', 'motor_torque_command',
     'disturbance_estimate', 'load_torque_command', '/diagnostics', '/clock')
+DRIVE_TOPICS = ('joint_states', '/clock')
 KNOWN_TYPES = {
     'joint_states': JointState, 'speed_reference': JointState, 'torque_reference': JointState,
     'motor_torque_command': JointState, 'disturbance_estimate': JointState,
@@ -90,10 +112,17 @@ class Recorder(Node):
         self.declare_parameter('chunk_size', 1024 * 1024)
         self.declare_parameter('chunk_period_s', 1.0)
         self.declare_parameter('depth', 1000)
-        self.declare_parameter('param_timeout_s', 2.0)
+        self.declare_parameter('param_timeout_s', 10.0)
         self.declare_parameter('discovery_period_s', 0.5)
         self.declare_parameter('diagnostics_period_s', 1.0)
         self.declare_parameter('executor', 'events')
+        self.declare_parameter('drive_topics', list(DRIVE_TOPICS), ParameterDescriptor(
+            description='topics subscribed only once every other topic is matched'))
+        self.declare_parameter('wait_for_topics', [], ParameterDescriptor(
+            type=ParameterType.PARAMETER_STRING_ARRAY,
+            description='topics that must be matched before the drive topics are subscribed '
+                        '(empty: every other topic with publishers in the graph)'))
+        self.declare_parameter('match_timeout_s', 10.0)
         bag_path = self.get_parameter('bag_path').value
         if not bag_path:
             stamp = datetime.datetime.now().strftime('%Y_%m_%d-%H_%M_%S')
@@ -111,23 +140,81 @@ class Recorder(Node):
         self.counts = {t: 0 for t in self.topics}
         self.gaps = {t: 0 for t in self.topics}
         self.last_sequence = {}
-        self.params_done = set()
         self.params_pending = {}
         self.closed = False
         self.writer.add_metadata('srrc_ros', {
             'version': package_version(), 'topics': json.dumps(self.topics),
             'namespace': self.get_namespace(), 'started': datetime.datetime.now().isoformat(),
         })
+        drive_topics = {self.resolve_topic_name(t) for t in self.get_parameter(
+            'drive_topics').value}
+        self.deferred = [t for t in self.topics if t in drive_topics]
+        self.wait_for = [self.resolve_topic_name(t) for t in self.get_parameter(
+            'wait_for_topics').value]
+        self.gate_open = not self.deferred
+        self.gate_since = time.monotonic()
         for topic in self.topics:
-            msg_type = KNOWN_TYPES.get(topic.rsplit('/', 1)[-1])
-            if msg_type is not None:
-                self._subscribe(topic, msg_type)
+            if topic not in self.deferred:
+                self._subscribe_known(topic)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        if not self.gate_open:
+            self.gate_timer = self.create_timer(0.02, self._check_gate)
         self.create_timer(self.get_parameter('discovery_period_s').value, self._discover)
         self.create_timer(self.get_parameter('diagnostics_period_s').value, self._diagnose)
         self.get_logger().info(f'recording {len(self.topics)} topics to {bag_path}')
 
     # --- subscriptions -----------------------------------------------------------------------
+
+    def _subscribe_known(self, topic):
+        msg_type = KNOWN_TYPES.get(topic.rsplit('/', 1)[-1])
+        if msg_type is not None:
+            self._subscribe(topic, msg_type)
+
+    def unmatched_topics(self):
+        """Recorded topics (not the drive's) whose publishers are not all matched yet."""
+        unmatched = []
+        if self.wait_for:
+            for topic in self.wait_for:
+                sub = self.subscriptions_by_topic.get(topic)
+                if sub is None or sub.get_publisher_count() < 1:
+                    unmatched.append(topic)
+            return unmatched
+        for topic in self.topics:
+            if topic in self.deferred:
+                continue
+            offered = sum(1 for i in self.get_publishers_info_by_topic(topic)
+                          if i.qos_profile.reliability != ReliabilityPolicy.BEST_EFFORT)
+            if offered == 0:
+                continue
+            sub = self.subscriptions_by_topic.get(topic)
+            if sub is None or sub.get_publisher_count() < offered:
+                unmatched.append(topic)
+        return unmatched
+
+    def _check_gate(self):
+        """Subscribe the drive topics once everything else is matched (module docstring)."""
+        if self.gate_open or self.closed:
+            return
+        drive_up = any(self.count_publishers(t) > 0 for t in self.deferred)
+        unmatched = self.unmatched_topics()
+        waited = time.monotonic() - self.gate_since
+        timed_out = waited > self.get_parameter('match_timeout_s').value
+        if not (drive_up and not unmatched) and not timed_out:
+            return
+        self.gate_open = True
+        self.gate_timer.cancel()
+        if unmatched:
+            self.get_logger().warning(
+                f'after {waited:.1f} s still not matched to every publisher of: '
+                f'{", ".join(unmatched)}; subscribing {", ".join(self.deferred)} anyway '
+                f'(the start of the run may be missing on those topics)')
+        elif not drive_up:
+            self.get_logger().info(f'no publisher of {", ".join(self.deferred)} after '
+                                   f'{waited:.1f} s; subscribing anyway')
+        for topic in self.deferred:
+            self._subscribe_known(topic)
+        self.get_logger().info(f'matched; subscribed {", ".join(self.deferred)} '
+                               f'after {waited:.2f} s')
 
     def _subscribe(self, topic, msg_type):
         type_name = '{}/msg/{}'.format(msg_type.__module__.split('.')[0], msg_type.__name__)
@@ -173,7 +260,8 @@ class Recorder(Node):
     def _discover(self):
         if self.closed:
             return
-        pending = [t for t in self.topics if t not in self.subscriptions_by_topic]
+        pending = [t for t in self.topics if t not in self.subscriptions_by_topic
+                   and (self.gate_open or t not in self.deferred)]
         if pending:
             for name, types in self.get_topic_names_and_types():
                 if name in pending and types:
@@ -187,53 +275,52 @@ class Recorder(Node):
         now = time.monotonic()
         for name, ns in self.get_node_names_and_namespaces():
             fqn = (ns.rstrip('/') + '/' + name) if ns != '/' else '/' + name
-            if fqn == own or fqn in self.params_done:
+            if fqn == own:
                 continue
             if namespace != '/' and not (ns == namespace or ns.startswith(namespace + '/')):
                 continue
-            started = self.params_pending.get(fqn)
-            if started is not None:
-                if now - started[0] > timeout:
-                    self.params_pending.pop(fqn)
-                    self.destroy_client(started[1])
+            entry = self.params_pending.get(fqn)
+            if entry is None:
+                self.params_pending[fqn] = entry = {
+                    'state': 'waiting', 'since': now,
+                    'list': self.create_client(ListParameters, fqn + '/list_parameters'),
+                    'get': self.create_client(GetParameters, fqn + '/get_parameters')}
+            if entry['state'] != 'waiting':
                 continue
-            self._fetch_params(fqn)
+            if entry['list'].service_is_ready() and entry['get'].service_is_ready():
+                entry['state'] = 'listing'
+                entry['since'] = now
+                future = entry['list'].call_async(ListParameters.Request())
+                future.add_done_callback(lambda f, fqn=fqn: self._on_list(fqn, f))
+            elif now - entry['since'] > timeout:
+                self._finish_params(fqn, 'failed')
+                self.get_logger().warning(f'no parameter services on {fqn}')
 
-    def _fetch_params(self, fqn):
-        client = self.create_client(ListParameters, fqn + '/list_parameters')
-        self.params_pending[fqn] = (time.monotonic(), client)
-        if not client.service_is_ready():
-            # Retried by the next discovery round until the timeout.
-            self.params_pending.pop(fqn)
-            self.destroy_client(client)
-            return
-        future = client.call_async(ListParameters.Request())
-        future.add_done_callback(lambda f, fqn=fqn: self._on_list(fqn, f))
+    def _finish_params(self, fqn, state):
+        entry = self.params_pending[fqn]
+        entry['state'] = state
+        for key in ('list', 'get'):
+            if entry.get(key) is not None:
+                self.destroy_client(entry[key])
+                entry[key] = None
 
     def _on_list(self, fqn, future):
-        entry = self.params_pending.get(fqn)
-        if entry is not None:
-            self.destroy_client(entry[1])
         result = future.result()
         if result is None or self.closed:
-            self.params_pending.pop(fqn, None)
+            self._finish_params(fqn, 'failed')
             return
         names = list(result.result.names)
-        client = self.create_client(GetParameters, fqn + '/get_parameters')
-        self.params_pending[fqn] = (time.monotonic(), client)
-        future = client.call_async(GetParameters.Request(names=names))
+        self.params_pending[fqn]['state'] = 'getting'
+        future = self.params_pending[fqn]['get'].call_async(GetParameters.Request(names=names))
         future.add_done_callback(lambda f, fqn=fqn, names=names: self._on_get(fqn, names, f))
 
     def _on_get(self, fqn, names, future):
-        entry = self.params_pending.pop(fqn, None)
-        if entry is not None:
-            self.destroy_client(entry[1])
         result = future.result()
+        self._finish_params(fqn, 'done' if result is not None else 'failed')
         if result is None or self.closed:
             return
         values = {n: json_value(parameter_value(v)) for n, v in zip(names, result.values)}
         self.writer.add_metadata('params:' + fqn, values)
-        self.params_done.add(fqn)
         self.get_logger().info(f'stored {len(values)} parameters of {fqn}')
 
     # --- status -------------------------------------------------------------------------------

@@ -11,6 +11,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from srrc_ros.core.blocks import SpeedController
+from srrc_ros.core.design import torque_reference_limit
 from srrc_ros.core.rig import sample_time
 from srrc_ros.nodes.common import (
     control_from,
@@ -28,6 +29,7 @@ from srrc_ros.nodes.common import (
     ParameterGate,
     profile_from,
     profile_params,
+    PUBLISH_QOS,
     rig_from,
     RIG_PARAMS,
     run,
@@ -59,10 +61,10 @@ class SpeedControllerNode(Node, SrrcNode):
         self.last_stamp = None
         self.last_outputs = None
         self.topic_reference = 0.0
-        self.torque_publisher = self.create_publisher(JointState, 'torque_reference', CONTROL_QOS)
+        self.torque_publisher = self.create_publisher(JointState, 'torque_reference', PUBLISH_QOS)
         if self.source == 'profile':
             self.reference_publisher = self.create_publisher(
-                JointState, 'speed_reference', CONTROL_QOS)
+                JointState, 'speed_reference', PUBLISH_QOS)
         else:
             self.create_subscription(JointState, 'speed_reference', self.on_speed_reference,
                                      CONTROL_QOS)
@@ -86,6 +88,8 @@ class SpeedControllerNode(Node, SrrcNode):
         control, design, self.reference, self.source = settings
         self.feedback = control.feedback
         self.controller.retune(K_p=design.K_p, K_i=design.K_i, b=design.b)
+        self.controller.torque_limit = torque_reference_limit(self.rig.T_M_max, design.K,
+                                                              design.alpha)
         self.design = design
 
     def on_speed_reference(self, msg):

@@ -3,6 +3,8 @@
 import os
 from pathlib import Path
 
+from srrc_ros import dds_env, DDS_ENV_UNSET
+
 PACKAGE_DIR = Path(__file__).resolve().parents[1]
 
 
@@ -27,16 +29,15 @@ def confine_dds(env=None):
     """
     Return ``env`` (default: a copy of os.environ) with DDS kept on this machine.
 
-    Sets the SHM-only Fast DDS profile unless the caller already chose a profile file, the
-    Fast DDS RMW, and localhost-only discovery (DESIGN.md §1).
+    The SHM-only Fast DDS profile, the Fast DDS RMW and discovery left to the profile
+    (srrc_ros.dds_env; DESIGN.md §1). Every tool passes this to the processes it starts.
     """
-    env = dict(os.environ if env is None else env)
-    env.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(config_path('fastdds_shm.xml')))
-    env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    return env
+    return dds_env(env)
 
 
 def confine_this_process():
     """Apply :func:`confine_dds` to this process (call before rclpy.init)."""
-    os.environ.update(confine_dds())
+    confined = confine_dds()
+    for name in DDS_ENV_UNSET:
+        os.environ.pop(name, None)
+    os.environ.update(confined)

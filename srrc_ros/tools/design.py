@@ -185,7 +185,7 @@ def main(argv=None):
             control = dataclasses.replace(control, K=args.K)
         design = control.design(experiment.rig)
     except ConfigError as error:
-        print(f'srrc-design: {error}', file=sys.stderr)
+        print('srrc-design: ' + ' '.join(str(error).split()), file=sys.stderr)  # one line
         return 2
     summary = design_summary(design)
     if args.json:

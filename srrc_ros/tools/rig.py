@@ -9,7 +9,6 @@ failed, 2 for an invalid configuration, 130 on Ctrl-C.
 """
 
 import argparse
-import os
 from pathlib import Path
 import signal
 import subprocess
@@ -22,7 +21,7 @@ import yaml
 
 from srrc_ros.core.config import load_experiment
 from srrc_ros.core.rig import ConfigError
-from srrc_ros.tools.common import confine_dds
+from srrc_ros.tools.common import confine_dds, confine_this_process
 
 CONTROLLERS = ('disturbance_observer', 'speed_controller', 'disturbance_injector')
 
@@ -169,7 +168,7 @@ def stop(children, grace=10.0):
 
 def run_single_process(plan):
     """All nodes in this process on one executor; return the exit status."""
-    os.environ.update(confine_dds())
+    confine_this_process()
     import rclpy
     from rclpy.parameter import Parameter
 

@@ -1,0 +1,26 @@
+# The paper's rig (Hori, Sawada, Chun, Table I) with its 1-axis disturbance observer (K = 0, omega_q = 2.0 omega_a).
+# Command response: omega_ref = 10 rad/s at t = 0 (Fig. 9); disturbance response: 2 N m from
+# the load-side motor, here at t = 0.5 s once the command response has settled.
+/**:
+  ros__parameters:
+    rig:
+      J_M0: 4.016e-3      # motor inertia [kg m^2]
+      J_L: 2.921e-3       # load inertia [kg m^2]
+      K_s: 39.21          # shaft stiffness [N m/rad]
+      T_M_max: 3.84       # motor torque limit [N m]
+      T_s: 0.001          # control period [s]
+    control:
+      K: 0.0              # conventional observer: all of the estimate fed back
+      omega_q_ratio: 2.0  # Table I
+      K_p: 0.804          # Table I
+      K_i: 26.6           # Table I
+      b: 0.0              # I-P, as in the experiments
+/**/drive:
+  ros__parameters:
+    duration: 1.0
+/**/speed_controller:
+  ros__parameters:
+    reference: {type: step, start: 0.0, amplitude: 10.0}
+/**/disturbance_injector:
+  ros__parameters:
+    disturbance: {type: step, start: 0.5, amplitude: 2.0}
