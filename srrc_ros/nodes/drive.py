@@ -327,6 +327,9 @@ class DriveNode(LifecycleNode, SrrcNode):
         """Integrate one period once every required command of sample k is in."""
         if any(j not in self.commands for j in self.required_joints()):
             return
+        if self.check_backend():
+            self.end_run(1)
+            return
         command = (self.commands[MOTOR], self.commands.get(LOAD, 0.0))
         applied = self.held if self.settings['delay_samples'] else command
         self.held = command
@@ -345,12 +348,7 @@ class DriveNode(LifecycleNode, SrrcNode):
         """One wall-clock period: sample, publish, apply the newest command."""
         now_wall = time.monotonic_ns()
         self.diagnostics.sample(now_wall)
-        status = self.backend.status()
-        self.diagnostics.values.update(status.values)
-        if status.faults and self.latched_fault is None:
-            self.latched_fault = '; '.join(f'{f.axis}: {f.message} (code {f.code})'
-                                           for f in status.faults)
-            self.make_safe('fault', f'drive fault: {self.latched_fault}; zero torque, idle')
+        self.check_backend()
         command = self.fresh_command(now_wall)
         feedback = self.backend.read()
         stamp = self.get_clock().now().nanoseconds
@@ -394,6 +392,16 @@ class DriveNode(LifecycleNode, SrrcNode):
                            f'zero torque, drives disabled')
         load = self.newest[LOAD]
         return (motor[1] if motor else 0.0, load[1] if load else 0.0)
+
+    def check_backend(self):
+        """Report the backend's status; a new fault makes the drives safe. True while faulted."""
+        status = self.backend.status()
+        self.diagnostics.values.update(status.values)
+        if status.faults and self.latched_fault is None:
+            self.latched_fault = '; '.join(f'{f.axis}: {f.message} (code {f.code})'
+                                           for f in status.faults)
+            self.make_safe('fault', f'drive fault: {self.latched_fault}; zero torque, idle')
+        return self.latched_fault is not None
 
     def make_safe(self, key, message):
         """Zero torque, disable the drives, report ERROR at once."""

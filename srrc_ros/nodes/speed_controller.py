@@ -86,6 +86,11 @@ class SpeedControllerNode(Node, SrrcNode):
     def apply_settings(self, settings):
         """Take validated settings (at start-up, or at the start of a sample)."""
         control, design, self.reference, self.source = settings
+        if control.feedback == 'load' and getattr(self, 'feedback', None) != 'load':
+            self.get_logger().warning(
+                'control.feedback is load: a PI on load speed designed for the rigid body '
+                '(eq. 17, 18) has no damping term for the shaft mode and is unstable unless '
+                'the observer damps it (check with srrc-design or core.frequency)')
         self.feedback = control.feedback
         self.controller.retune(K_p=design.K_p, K_i=design.K_i, b=design.b)
         self.controller.torque_limit = torque_reference_limit(self.rig.T_M_max, design.K,

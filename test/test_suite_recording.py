@@ -1,0 +1,237 @@
+"""Bags of real suite runs (srrc-rig --bag): read back, replayed, analysed (issue 5).
+
+Every run here is lockstep with every node in its own process, as ``srrc-rig`` starts them.
+"""
+
+import json
+import math
+
+import helpers
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+import numpy as np
+import pytest
+from ros_probe import TopicProbe
+from rosbags.highlevel import AnyReader
+from sensor_msgs.msg import JointState
+
+import srrc_ros
+from srrc_ros.bag import reader
+from srrc_ros.core.config import load_experiment
+from srrc_ros.core.simulation import simulate
+from srrc_ros.tools import analyze
+
+pytestmark = pytest.mark.ros
+
+CONFIG = helpers.REPO_ROOT / 'config'
+SAMPLE_TOPICS = ['/rig/joint_states', '/rig/motor_torque_command', '/rig/torque_reference',
+                 '/rig/disturbance_estimate', '/rig/load_torque_command',
+                 '/rig/speed_reference', '/clock']
+NODES = ['/rig/drive', '/rig/speed_controller', '/rig/disturbance_observer',
+         '/rig/disturbance_injector']
+SHORT_S = 0.3
+
+
+def record(params, bag, duration=None, timeout=120):
+    """Run the suite once with ``srrc-rig --bag``; return the rig's output."""
+    args = ['--params', params, '--bag', bag, '--mode', 'lockstep', '--quiet']
+    if duration is not None:
+        args += ['--duration', duration]
+    result = helpers.run_module('srrc_ros.tools.rig', *args, timeout=timeout,
+                                env=helpers.make_ros_env())
+    assert result.returncode == 0, result.stdout
+    return result.stdout
+
+
+def stamp_of(msg):
+    """Sample time of a decoded JointState or Clock, integer ns (any reader's classes)."""
+    stamp = msg.clock if hasattr(msg, 'clock') else msg.header.stamp
+    return stamp.sec * 10**9 + getattr(stamp, 'nanosec', getattr(stamp, 'nsec', None))
+
+
+def rosbags_deserialize(anyreader, raw, msgtype):
+    """Decode with rosbags' own decoder, tolerating the rmw_fastrtps trailing-padding quirk.
+
+    See ``srrc_ros.bag.reader``: JointStates with empty arrays carry 8 trailing bytes, which
+    rosbags' strict ``deserialize_cdr`` rejects; ``deserialize_cdr_le`` decodes the message and
+    returns where it ended, so the excess can be bounded.
+    """
+    try:
+        return anyreader.deserialize(raw, msgtype), 0
+    except Exception:  # noqa: B902 - AnyReaderError on the length check only
+        store = anyreader.typestore
+        msgdef = store.get_msgdef(msgtype)
+        msg, pos = msgdef.deserialize_cdr_le(raw[4:], 0, msgdef.cls, store)
+        return msg, len(raw) - 4 - pos
+
+
+@pytest.fixture(scope='module')
+def short_bag(tmp_path_factory):
+    """A 0.3 s slow-RRC suite run recorded by srrc-rig: ``(bag dir, params file)``."""
+    params = CONFIG / 'table1_slow_rrc.yaml'
+    bag = tmp_path_factory.mktemp('suite') / 'short'
+    record(params, bag, SHORT_S)
+    return bag, params
+
+
+def test_suite_bag_read_back_by_two_readers(short_bag):
+    bag, params = short_bag
+    experiment = load_experiment(params)
+    n = int(round(SHORT_S / experiment.rig.T_s)) + 1
+    expected = [k * experiment.rig.period_ns for k in range(n)]
+
+    # Reader 1: rosbags AnyReader on the bag directory, every message decoded.
+    by_rosbags = {}
+    with AnyReader([bag]) as anyreader:
+        for conn, _, raw in anyreader.messages():
+            msg, excess = rosbags_deserialize(anyreader, raw, conn.msgtype)
+            assert excess in (0, 8), conn.topic
+            if conn.topic in SAMPLE_TOPICS:
+                by_rosbags.setdefault(conn.topic, []).append(stamp_of(msg))
+
+    # Reader 2: the mcap-ros2-support decoder through mcap's indexed reader.
+    by_mcap = {}
+    with open(reader.find_mcap(bag), 'rb') as stream:
+        mreader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        assert mreader.get_header().profile == 'ros2'
+        meta = {m.name: m.metadata for m in mreader.iter_metadata()}
+        decoded_count = 0
+        for _, channel, _, decoded in mreader.iter_decoded_messages():
+            decoded_count += 1
+            if channel.topic in SAMPLE_TOPICS:
+                by_mcap.setdefault(channel.topic, []).append(stamp_of(decoded))
+        total = sum(mreader.get_summary().statistics.channel_message_counts.values())
+    assert decoded_count == total
+
+    assert by_mcap == by_rosbags
+    for topic in SAMPLE_TOPICS:
+        stamps = by_rosbags[topic]
+        # Zero lost: every sample exactly once (a re-sent sample may add a repeat).
+        assert sorted(set(stamps)) == expected, (topic, len(set(stamps)), n)
+        assert stamps == sorted(stamps), topic
+    # The bag explains itself: every node's parameters and the package version.
+    for node in NODES:
+        assert 'params:' + node in meta, sorted(meta)
+    ours = reader.read_bag(bag)
+    assert ours.params['/rig/drive']['rig.K_s'] == experiment.rig.K_s
+    assert ours.params['/rig/disturbance_observer']['control.K'] == experiment.control.K
+    assert ours.params['/rig/speed_controller']['reference.type'] == 'step'
+    assert ours.params['/rig/disturbance_injector']['disturbance.amplitude'] == 2.0
+    assert meta['srrc_ros']['version'] == srrc_ros.__version__
+
+
+def estimates_by_stamp(messages):
+    """``{stamp ns: effort[0]}`` of JointStates, checking repeats carry the same value."""
+    out = {}
+    for msg in messages:
+        stamp, value = stamp_of(msg), msg.effort[0]
+        assert out.setdefault(stamp, value) == value
+    return out
+
+
+def replay_into_observer(start_module_process, bag, params, namespace, extra=()):
+    """Start a fresh disturbance_observer in ``namespace``, replay its inputs into it.
+
+    :returns: ``{stamp ns: T_d_hat}`` it published.
+    """
+    topic = f'{namespace}/disturbance_estimate'
+    probe = TopicProbe({topic: JointState}, name='replay_probe')
+    try:
+        observer = start_module_process(
+            'srrc_ros.nodes.disturbance_observer', '--ros-args', '-r', f'__ns:={namespace}',
+            '--params-file', params, '-p', 'use_sim_time:=true', *extra)
+        assert probe.spin_until(lambda: probe.node.count_publishers(topic) > 0, 30), (
+            helpers.process_output(observer))
+        probe.spin_for(0.3)   # let the probe's reliable subscription match
+        replayer = start_module_process(
+            'srrc_ros.tools.replay', bag, '--quiet', '--wait', '20', '--clock-hz', '0',
+            '--topics', '/rig/joint_states', '/rig/torque_reference', '/clock',
+            '--remap', f'/rig/joint_states:={namespace}/joint_states',
+            f'/rig/torque_reference:={namespace}/torque_reference')
+        assert probe.spin_until(lambda: replayer.poll() is not None, 60)
+        assert replayer.returncode == 0, helpers.process_output(replayer)
+        assert 'published' in helpers.process_output(replayer)
+        probe.spin_for(0.3)
+        return estimates_by_stamp(probe.messages[topic])
+    finally:
+        probe.close()
+
+
+def test_replay_into_fresh_observer_reproduces_estimate(short_bag, start_module_process):
+    bag, params = short_bag
+    recorded = estimates_by_stamp(
+        m for _, _, m in reader.read_bag(bag).messages('/rig/disturbance_estimate'))
+    replayed = replay_into_observer(start_module_process, bag, params, '/replay')
+    assert sorted(replayed) == sorted(recorded)
+    # Same inputs, same core block: bit-identical, sample for sample.
+    assert [replayed[s] for s in sorted(recorded)] == [recorded[s] for s in sorted(recorded)]
+    assert max(abs(v) for v in recorded.values()) > 0.1
+
+    # The point of replay: another T_q on the same recorded run. control.T_q lives under
+    # /** in the file, so -p wins over it (rcl lets only node-specific file keys beat -p).
+    retuned = replay_into_observer(start_module_process, bag, params, '/replay_tq',
+                                   ('-p', 'control.T_q:=0.01'))
+    assert sorted(retuned) == sorted(recorded)
+    diff = max(abs(retuned[s] - recorded[s]) for s in recorded)
+    assert diff > 1e-3, diff
+
+
+def compare(a, b, path=''):
+    """Assert two metric trees agree (floats to 1e-12 relative; NaN equals NaN)."""
+    if isinstance(a, dict):
+        assert set(a) == set(b), path
+        for key in a:
+            compare(a[key], b[key], f'{path}.{key}')
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            compare(x, y, f'{path}[{i}]')
+    elif isinstance(a, float) or isinstance(b, float):
+        assert (math.isnan(a) and math.isnan(b)) or math.isclose(
+            a, b, rel_tol=1e-12, abs_tol=1e-15), (path, a, b)
+    else:
+        assert a == b, (path, a, b)
+
+
+FULL_RUNS = ['table1_dob', 'table1_fast_rrc', 'table1_slow_rrc',
+             'fig7_r0_0.2', 'fig7_r0_1', 'fig7_r0_5']
+
+
+@pytest.mark.parametrize('name', FULL_RUNS)
+def test_analysis_of_suite_bag_equals_core_simulation(tmp_path, name):
+    params = CONFIG / f'{name}.yaml'
+    experiment = load_experiment(params)
+    bag = tmp_path / name
+    record(params, bag)
+    run = analyze.load_run(bag)
+    sim = analyze.run_from_simulation(simulate(experiment), experiment)
+    # The graph is bit-identical to the core simulation, and so are the aligned arrays.
+    assert run['time_base'] == 'stamp'
+    assert run['missing'] == dict.fromkeys(run['missing'], 0) and len(run['missing']) == 5
+    for key in ('t', 'omega_L', 'omega_M', 'theta_M', 'theta_L', 'omega_ref', 'T_M_ref',
+                'T_M_cmd', 'T_d_hat', 'T_L_cmd'):
+        np.testing.assert_array_equal(run[key], sim[key], err_msg=key)
+    from_bag = analyze.analyze_run(run)
+    from_sim = analyze.analyze_run(sim)
+    for key in ('bag', 'time_base', 'missing'):
+        from_bag.pop(key)
+        from_sim.pop(key)
+    compare(from_bag, from_sim)
+
+    # The events are the configured ones, and the metrics are defined.
+    reference, disturbance = experiment.reference, experiment.disturbance
+    [ref_step] = from_bag['reference_steps']
+    [load_step] = from_bag['load_steps']
+    assert ref_step['t_step_s'] == pytest.approx(reference.start)
+    assert ref_step['to'] == pytest.approx(reference.offset + reference.amplitude)
+    assert ref_step['t_end_s'] == pytest.approx(disturbance.start)
+    assert load_step['t_step_s'] == pytest.approx(disturbance.start)
+    assert load_step['to'] == pytest.approx(disturbance.amplitude)
+    assert load_step['t_end_s'] == pytest.approx(experiment.duration)
+    omega_l = ref_step['omega_L']
+    assert 0 < omega_l['settling_time_s'] < disturbance.start - reference.start
+    assert 0 < omega_l['rise_time_s'] < omega_l['settling_time_s']
+    assert math.isfinite(load_step['omega_L']['recovery_time_s'])
+    # The load torque pulls omega_L against its direction.
+    assert np.sign(load_step['omega_L']['dip']) == -np.sign(disturbance.amplitude)
+    print(json.dumps({name: analyze.summary_row(name, from_bag)}))
