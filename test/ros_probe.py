@@ -18,9 +18,14 @@ class TopicProbe:
         self.executor.add_node(self.node)
         self.messages = {topic: [] for topic in topics}
         qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
-        for topic, msg_type in topics.items():
-            self.node.create_subscription(
+        self.subscriptions = {
+            topic: self.node.create_subscription(
                 msg_type, topic, lambda msg, t=topic: self.messages[t].append(msg), qos)
+            for topic, msg_type in topics.items()}
+
+    def matched(self, *topics):
+        """True when each of ``topics`` has a publisher matched to the probe's subscription."""
+        return all(self.subscriptions[t].get_publisher_count() > 0 for t in topics)
 
     def publisher(self, topic, msg_type):
         """A publisher in the probe's node."""

@@ -3,12 +3,11 @@
 import json
 import math
 
+import helpers
 import pytest
 
 from srrc_ros.core.config import load_experiment
 from srrc_ros.core.design import anti_resonance, optimal_observer_time_constant
-
-import helpers
 
 CONFIG = helpers.REPO_ROOT / 'config'
 TABLE1 = {  # controller: (K, omega_q/omega_a, K_p, K_i), Table I of the paper

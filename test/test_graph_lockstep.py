@@ -51,8 +51,7 @@ def test_lockstep_graph_equals_core_simulation(tmp_path, start_module_process, c
         for node in CONTROLLERS:
             start_module_process(f'srrc_ros.nodes.{node}', *ros_args)
         commands = [t for t in topics if t != '/rig/joint_states']
-        assert probe.spin_until(lambda: all(probe.node.count_publishers(t) for t in commands),
-                                timeout=30)
+        assert probe.spin_until(lambda: probe.matched(*commands), timeout=30)
         drive = start_module_process('srrc_ros.nodes.drive', *ros_args,
                                      '-p', f'expected_subscribers:={len(CONTROLLERS) + 1}')
         assert probe.spin_until(

@@ -95,8 +95,9 @@ def test_watchdog_zeroes_torque_when_the_controller_dies(tmp_path, start_module_
         start_module_process('srrc_ros.nodes.drive', *ros_args(path))
         states = probe.messages['/rig/joint_states']
         # Running and applying torque (the speed step saturates the motor at first).
-        assert probe.spin_until(lambda: sum(abs(m.effort[0]) > 0.1 for m in states) > 50,
-                                timeout=60)
+        commands = probe.messages['/rig/motor_torque_command']
+        assert probe.spin_until(lambda: sum(abs(m.effort[0]) > 0.1 for m in states) > 50
+                                and len(commands) > 50, timeout=60)
         observer.send_signal(signal.SIGKILL)
         killed_at = len(states)
         assert probe.spin_until(

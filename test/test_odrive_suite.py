@@ -1,10 +1,10 @@
 """The whole suite through CAN frames: srrc-rig with the odrive_can backend and the emulator."""
 
+import helpers
 import numpy as np
 import pytest
 import yaml
 
-import helpers
 from srrc_ros.core.config import load_experiment
 from srrc_ros.core.simulation import simulate
 from srrc_ros.tools.analyze import load_run

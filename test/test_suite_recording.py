@@ -129,10 +129,22 @@ def estimates_by_stamp(messages):
     return out
 
 
+def get_parameter(probe, node, name):
+    """A parameter's value as the running node holds it (its get_parameters service)."""
+    from rcl_interfaces.srv import GetParameters
+
+    from srrc_ros.nodes.recorder import parameter_value
+    client = probe.node.create_client(GetParameters, f'{node}/get_parameters')
+    assert client.wait_for_service(timeout_sec=10)
+    future = client.call_async(GetParameters.Request(names=[name]))
+    assert probe.spin_until(future.done, 10)
+    return parameter_value(future.result().values[0])
+
+
 def replay_into_observer(start_module_process, bag, params, namespace, extra=()):
     """Start a fresh disturbance_observer in ``namespace``, replay its inputs into it.
 
-    :returns: ``{stamp ns: T_d_hat}`` it published.
+    :returns: ``{stamp ns: T_d_hat}`` it published, and its stored ``control.T_q``.
     """
     topic = f'{namespace}/disturbance_estimate'
     probe = TopicProbe({topic: JointState}, name='replay_probe')
@@ -143,8 +155,14 @@ def replay_into_observer(start_module_process, bag, params, namespace, extra=())
         assert probe.spin_until(lambda: probe.node.count_publishers(topic) > 0, 30), (
             helpers.process_output(observer))
         probe.spin_for(0.3)   # let the probe's reliable subscription match
+        t_q = get_parameter(probe, f'{namespace}/disturbance_observer', 'control.T_q')
+        # Lockstep replay: sample by sample, each after the observer answered the one before
+        # (timed replay reproduces the recording's bursts and can overrun the observer's
+        # depth-10 subscriptions). The recorded /clock goes along, so the observer's sim
+        # time is the run's.
         replayer = start_module_process(
             'srrc_ros.tools.replay', bag, '--quiet', '--wait', '20', '--clock-hz', '0',
+            '--lockstep', topic,
             '--topics', '/rig/joint_states', '/rig/torque_reference', '/clock',
             '--remap', f'/rig/joint_states:={namespace}/joint_states',
             f'/rig/torque_reference:={namespace}/torque_reference')
@@ -152,7 +170,7 @@ def replay_into_observer(start_module_process, bag, params, namespace, extra=())
         assert replayer.returncode == 0, helpers.process_output(replayer)
         assert 'published' in helpers.process_output(replayer)
         probe.spin_for(0.3)
-        return estimates_by_stamp(probe.messages[topic])
+        return estimates_by_stamp(probe.messages[topic]), t_q
     finally:
         probe.close()
 
@@ -161,7 +179,8 @@ def test_replay_into_fresh_observer_reproduces_estimate(short_bag, start_module_
     bag, params = short_bag
     recorded = estimates_by_stamp(
         m for _, _, m in reader.read_bag(bag).messages('/rig/disturbance_estimate'))
-    replayed = replay_into_observer(start_module_process, bag, params, '/replay')
+    replayed, t_q = replay_into_observer(start_module_process, bag, params, '/replay')
+    assert t_q == 'auto'
     assert sorted(replayed) == sorted(recorded)
     # Same inputs, same core block: bit-identical, sample for sample.
     assert [replayed[s] for s in sorted(recorded)] == [recorded[s] for s in sorted(recorded)]
@@ -169,8 +188,9 @@ def test_replay_into_fresh_observer_reproduces_estimate(short_bag, start_module_
 
     # The point of replay: another T_q on the same recorded run. control.T_q lives under
     # /** in the file, so -p wins over it (rcl lets only node-specific file keys beat -p).
-    retuned = replay_into_observer(start_module_process, bag, params, '/replay_tq',
-                                   ('-p', 'control.T_q:=0.01'))
+    retuned, t_q = replay_into_observer(start_module_process, bag, params, '/replay_tq',
+                                        ('-p', 'control.T_q:=0.01'))
+    assert t_q == 0.01
     assert sorted(retuned) == sorted(recorded)
     diff = max(abs(retuned[s] - recorded[s]) for s in recorded)
     assert diff > 1e-3, diff
@@ -193,8 +213,10 @@ def compare(a, b, path=''):
         assert a == b, (path, a, b)
 
 
-FULL_RUNS = ['table1_dob', 'table1_fast_rrc', 'table1_slow_rrc',
-             'fig7_r0_0.2', 'fig7_r0_1', 'fig7_r0_5']
+# Two of the three 40 s Fig. 7 runs are marked slow: they take the same path as fig7_r0_1.
+FULL_RUNS = ['table1_dob', 'table1_fast_rrc', 'table1_slow_rrc', 'fig7_r0_1',
+             pytest.param('fig7_r0_0.2', marks=pytest.mark.slow),
+             pytest.param('fig7_r0_5', marks=pytest.mark.slow)]
 
 
 @pytest.mark.parametrize('name', FULL_RUNS)

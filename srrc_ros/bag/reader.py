@@ -5,10 +5,12 @@ the ``ros2msg`` schema stored in the bag), so a bag can be analysed on a machine
 message packages; ``decoder='rclpy'`` uses ``rclpy.serialization.deserialize_message`` with the
 installed message class (needs no running ROS graph nor ``rclpy.init``; measured here at about
 the same speed, ~0.1 ms per JointState, as most of the time goes into building Python message
-objects); ``'auto'`` (default) takes rclpy when the class imports, else mcap_ros2. Records are
-read sequentially with ``mcap.stream_reader``, which also makes a file cut off by SIGKILL (no
-summary, no footer) readable up to its last complete chunk; ``recover()`` rewrites such a file
-into a valid bag.
+objects); ``'auto'`` (default) takes rclpy when the class imports, else mcap_ros2, and
+``Bag.joint_states`` then decodes JointState with its own little-endian CDR parser
+(``parse_joint_state``, 2-4x faster), falling back to those decoders for anything it does
+not handle. Records are read sequentially with ``mcap.stream_reader``, which also makes a
+file cut off by SIGKILL (no summary, no footer) readable up to its last complete chunk;
+``recover()`` rewrites such a file into a valid bag.
 
 Node parameters are stored by the recorder as metadata records ``params:<node>`` whose values
 are JSON; ``Bag.params`` holds them decoded and ``Bag.param()`` finds a name on any node.
@@ -27,6 +29,7 @@ and lets the caller bound the excess (see ``test/test_recorder.py``).
 import dataclasses
 import json
 import os
+import struct
 
 from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
@@ -35,6 +38,8 @@ import numpy as np
 import yaml
 
 PARAMS_PREFIX = 'params:'
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+CDR_LE = b'\x00\x01'
 
 
 @dataclasses.dataclass
@@ -58,6 +63,71 @@ class RawMessage:
     publish_time_ns: int
     data: bytes
     sequence: int = 0
+
+
+@dataclasses.dataclass
+class _Stamp:
+    sec: int
+    nanosec: int
+
+
+@dataclasses.dataclass
+class _Header:
+    stamp: _Stamp
+    frame_id: str
+
+
+@dataclasses.dataclass
+class _JointState:
+    header: _Header
+    name: list
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+
+def parse_joint_state(data):
+    """Decode a little-endian CDR ``sensor_msgs/msg/JointState`` (fast path for analysis).
+
+    Measured 2-4x faster than rclpy's deserialization into message objects. Returns an object
+    with the message's attributes (``header.stamp.sec``, ``name``, ``position`` ...); raises
+    ValueError (or struct.error) for anything else, e.g. big-endian CDR, so the caller can fall
+    back to the full decoders. Trailing bytes (the rmw_fastrtps padding quirk above) are ignored.
+    """
+    if data[:2] != CDR_LE:
+        raise ValueError('not little-endian plain CDR')
+    body = memoryview(data)[4:]
+    sec, nanosec, size = struct.unpack_from('<iII', body, 0)
+    pos = 12
+    frame_id = bytes(body[pos:pos + size - 1]).decode() if size else ''
+    pos += size
+
+    def align(pos, n):
+        return pos + (-pos) % n
+
+    pos = align(pos, 4)
+    (count,) = struct.unpack_from('<I', body, pos)
+    pos += 4
+    names = []
+    for _ in range(count):
+        pos = align(pos, 4)
+        (size,) = struct.unpack_from('<I', body, pos)
+        names.append(bytes(body[pos + 4:pos + 3 + size]).decode() if size else '')
+        pos += 4 + size
+    arrays = []
+    for _ in range(3):
+        pos = align(pos, 4)
+        (count,) = struct.unpack_from('<I', body, pos)
+        pos += 4
+        if count:
+            pos = align(pos, 8)
+            if pos + 8 * count > len(body):
+                raise ValueError('truncated JointState')
+            arrays.append(np.frombuffer(body, '<f8', count, pos))
+            pos += 8 * count
+        else:
+            arrays.append(np.empty(0))
+    return _JointState(_Header(_Stamp(sec, nanosec), frame_id), names, *arrays)
 
 
 def find_mcap(path):
@@ -256,7 +326,14 @@ class Bag:
         topic = self.resolve(topic)
         if topic is None:
             return {}
-        msgs = self.messages(topic)
+        if self.topics[topic].type == JOINT_STATE and self.decoder_kind == 'auto':
+            try:
+                msgs = [(m.log_time_ns, m.publish_time_ns, parse_joint_state(m.data))
+                        for m in self._messages if m.topic == topic]
+            except (ValueError, struct.error, UnicodeDecodeError):
+                msgs = self.messages(topic)
+        else:
+            msgs = self.messages(topic)
         n = len(msgs)
         names = list(msgs[0][2].name) if n else []
         width = max([len(names)] + [max(len(m.position), len(m.velocity), len(m.effort))

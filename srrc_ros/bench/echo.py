@@ -154,7 +154,10 @@ def main(argv=None):
     try:
         source = nodes[-1] if args.role in ('source', 'all') else None
         if source is None:
-            executor.spin()
+            from rclpy.task import Future
+
+            from srrc_ros.nodes.common import spin_until_done
+            spin_until_done(executor, Future())  # bounded slices: SIGINT ends it
         else:
             deadline = time.monotonic() + args.timeout
             while rclpy.ok() and not source.done.done() and time.monotonic() < deadline:

@@ -14,7 +14,18 @@ from srrc_ros.core.rig import check_finite, check_non_negative, check_positive, 
 
 
 def saturate(value, limit):
-    """Clip ``value`` to [-limit, limit] (``limit`` may be inf)."""
+    """
+    Clip ``value`` to [-limit, limit] (``limit`` may be inf).
+
+    Floats take a fast path with the IEEE results of ``np.minimum(np.maximum(value, -limit),
+    limit)`` (NaN propagates); arrays go through numpy.
+    """
+    if isinstance(value, float) and isinstance(limit, float):
+        if value < -limit:
+            return -limit
+        if value > limit:
+            return limit
+        return value
     return np.minimum(np.maximum(value, -limit), limit)
 
 
@@ -130,6 +141,11 @@ class SpeedController:
         integral = self.integral + self.K_i * self.T_s * error
         unlimited = self.K_p * (self.b * omega_ref - omega) + integral
         output = saturate(unlimited, self.torque_limit)
+        if isinstance(output, float):  # one controller: plain floats, same arithmetic
+            self.saturated = unlimited != output
+            if not (self.saturated and error * unlimited > 0.0):
+                self.integral = integral
+            return output
         self.saturated = unlimited != output
         winding_up = self.saturated & (error * unlimited > 0.0)
         self.integral = np.where(winding_up, self.integral, integral)

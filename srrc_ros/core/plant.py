@@ -58,6 +58,14 @@ class TwoInertiaPlant:
         self.h_over_J_L = self.h / column('J_L')
         self.friction_M = column('F_M') * self.h_over_J_M
         self.friction_L = column('F_L') * self.h_over_J_L
+        # The batched step works in preallocated buffers (no per-step allocation) and skips
+        # the dead zone and Coulomb terms when no variant has them: with zero backlash and
+        # friction they reduce exactly to the identity (see _step_batch), so the numbers are
+        # bit-identical to the general formulas.
+        self.linear = not (np.any(self.backlash) or np.any(self.friction_M)
+                           or np.any(self.friction_L))
+        self.buffers = [np.empty(self.shape) for _ in range(4)] if self.shape else None
+        self.in_contact = np.empty(self.shape, dtype=bool) if self.shape else None
         self.reset()
 
     def reset(self, theta_M=0.0, theta_L=0.0, omega_M=0.0, omega_L=0.0):
@@ -92,6 +100,10 @@ class TwoInertiaPlant:
 
     def shaft_torque(self):
         """Torque transmitted by the shaft to the load [N m] at the current state."""
+        if not self.shape:
+            return _shaft_scalar(float(self.theta_M) - float(self.theta_L), float(self.omega_M),
+                                 float(self.omega_L), float(self.K_s), float(self.C_s),
+                                 float(self.backlash))
         twist = self.theta_M - self.theta_L
         elastic = np.sign(twist) * np.maximum(np.abs(twist) - self.backlash, 0.0)
         in_contact = np.abs(twist) >= self.backlash
@@ -106,17 +118,97 @@ class TwoInertiaPlant:
         """
         T_M = saturate(T_M, self.T_M_max)
         T_L = saturate(T_L, self.T_L_max)
-        for _ in range(self.substeps):
-            T_s = self.shaft_torque()
-            omega_M = self.omega_M + self.h_over_J_M * (T_M - T_s - self.B_M * self.omega_M)
-            omega_L = self.omega_L + self.h_over_J_L * (T_s - T_L - self.B_L * self.omega_L)
-            self.omega_M = coulomb(omega_M, self.friction_M)
-            self.omega_L = coulomb(omega_L, self.friction_L)
-            self.theta_M = self.theta_M + self.h * self.omega_M
-            self.theta_L = self.theta_L + self.h * self.omega_L
+        if not self.shape:
+            self._step_scalar(float(T_M), float(T_L))
+        elif self.linear and np.ndim(T_M) <= 1 and np.ndim(T_L) <= 1:
+            self._step_batch(T_M, T_L)
+        else:
+            for _ in range(self.substeps):
+                T_s = self.shaft_torque()
+                omega_M = self.omega_M + self.h_over_J_M * (T_M - T_s - self.B_M * self.omega_M)
+                omega_L = self.omega_L + self.h_over_J_L * (T_s - T_L - self.B_L * self.omega_L)
+                self.omega_M = coulomb(omega_M, self.friction_M)
+                self.omega_L = coulomb(omega_L, self.friction_L)
+                self.theta_M = self.theta_M + self.h * self.omega_M
+                self.theta_L = self.theta_L + self.h * self.omega_L
         return T_M, T_L
+
+    def _step_scalar(self, T_M, T_L):
+        """The substep loop of one rig on Python floats (same IEEE operations, in order)."""
+        h, h_J_M, h_J_L = float(self.h), float(self.h_over_J_M), float(self.h_over_J_L)
+        K_s, C_s, backlash = float(self.K_s), float(self.C_s), float(self.backlash)
+        B_M, B_L = float(self.B_M), float(self.B_L)
+        loss_M, loss_L = float(self.friction_M), float(self.friction_L)
+        theta_M, theta_L = float(self.theta_M), float(self.theta_L)
+        omega_M, omega_L = float(self.omega_M), float(self.omega_L)
+        for _ in range(self.substeps):
+            T_s = _shaft_scalar(theta_M - theta_L, omega_M, omega_L, K_s, C_s, backlash)
+            new_M = omega_M + h_J_M * (T_M - T_s - B_M * omega_M)
+            new_L = omega_L + h_J_L * (T_s - T_L - B_L * omega_L)
+            omega_M = _sign(new_M) * _max0(abs(new_M) - loss_M)
+            omega_L = _sign(new_L) * _max0(abs(new_L) - loss_L)
+            theta_M = theta_M + h * omega_M
+            theta_L = theta_L + h * omega_L
+        self.theta_M, self.theta_L = theta_M, theta_L
+        self.omega_M, self.omega_L = omega_M, omega_L
+
+    def _step_batch(self, T_M, T_L):
+        """
+        The substep loop of a batch without backlash and Coulomb friction, in place.
+
+        With ``backlash = 0`` the dead zone ``sgn(x) max(|x|, 0)`` is ``x + 0.0`` and with zero
+        friction ``coulomb(x, 0)`` is ``x + 0.0``; since the state never holds -0.0 (reset adds
+        to +0.0 and a sum is -0.0 only if both terms are), both are exactly ``x``. The
+        remaining operations are the general ones in the same order, so every bit agrees.
+        """
+        twist, shaft, damping, change = self.buffers
+        # New state arrays, so arrays handed out by measure() keep the sample they describe.
+        theta_M, theta_L = self.theta_M.copy(), self.theta_L.copy()
+        omega_M, omega_L = self.omega_M.copy(), self.omega_L.copy()
+        for _ in range(self.substeps):
+            np.subtract(theta_M, theta_L, out=twist)
+            np.multiply(self.K_s, twist, out=shaft)
+            np.subtract(omega_M, omega_L, out=damping)
+            np.multiply(self.C_s, damping, out=damping)
+            np.add(shaft, damping, out=shaft)
+            np.subtract(T_M, shaft, out=change)
+            np.multiply(self.B_M, omega_M, out=damping)
+            np.subtract(change, damping, out=change)
+            np.multiply(self.h_over_J_M, change, out=change)
+            np.add(omega_M, change, out=omega_M)
+            np.subtract(shaft, T_L, out=change)
+            np.multiply(self.B_L, omega_L, out=damping)
+            np.subtract(change, damping, out=change)
+            np.multiply(self.h_over_J_L, change, out=change)
+            np.add(omega_L, change, out=omega_L)
+            np.multiply(self.h, omega_M, out=change)
+            np.add(theta_M, change, out=theta_M)
+            np.multiply(self.h, omega_L, out=change)
+            np.add(theta_L, change, out=theta_L)
+        self.theta_M, self.theta_L, self.omega_M, self.omega_L = theta_M, theta_L, omega_M, omega_L
 
 
 def coulomb(speed, loss):
     """Speed after implicit Coulomb friction removing at most ``loss`` rad/s, never reversing."""
     return np.sign(speed) * np.maximum(np.abs(speed) - loss, 0.0)
+
+
+def _sign(x):
+    """``np.sign`` of a Python float (NaN stays NaN, both zeros give +0.0)."""
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return 0.0 if x == 0.0 else x
+
+
+def _max0(x):
+    """``np.maximum(x, 0.0)`` of a Python float (NaN propagates; ties give the +0.0)."""
+    return x if (x > 0.0 or x != x) else 0.0
+
+
+def _shaft_scalar(twist, omega_M, omega_L, K_s, C_s, backlash):
+    """``TwoInertiaPlant.shaft_torque`` of one rig on Python floats, operation for operation."""
+    magnitude = abs(twist)
+    elastic = _sign(twist) * _max0(magnitude - backlash)
+    return K_s * elastic + (C_s * (omega_M - omega_L) if magnitude >= backlash else 0.0)

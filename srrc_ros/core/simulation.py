@@ -86,18 +86,22 @@ def simulate(experiment, plant_rigs=None):
     series = {f.name: np.zeros((n,) + plant.shape) for f in fields(SimResult)
               if f.name not in ('t', 'omega_ref')}
     held = (0.0, 0.0)
+    delay = experiment.delay_samples
+    rows = [series[name] for name in ('theta_M', 'theta_L', 'omega_M', 'omega_L',
+                                      'shaft_torque', 'T_M_ref', 'T_M', 'T_d_hat', 'T_L',
+                                      'T_M_applied', 'T_L_applied')]
+    update, measure, step = loop.update, plant.measure, plant.step
+    shaft_torque = plant.shaft_torque
     for k in range(n):
-        sample = dict(zip(('theta_M', 'theta_L', 'omega_M', 'omega_L'), plant.measure()))
-        sample['shaft_torque'] = plant.shaft_torque()
-        sample['T_M_ref'], sample['T_M'], sample['T_d_hat'] = loop.update(
-            omega_ref[k], sample['omega_M'], sample['omega_L'])
-        sample['T_L'] = T_L[k]
-        command = (sample['T_M'], sample['T_L'])
-        sample['T_M_applied'], sample['T_L_applied'] = plant.step(
-            *(held if experiment.delay_samples else command))
+        theta_M, theta_L, omega_M, omega_L = measure()
+        shaft = shaft_torque()
+        T_M_ref, T_M, T_d_hat = update(omega_ref[k], omega_M, omega_L)
+        command = (T_M, T_L[k])
+        applied = step(*(held if delay else command))
         held = command
-        for name, value in sample.items():
-            series[name][k] = value
+        for row, value in zip(rows, (theta_M, theta_L, omega_M, omega_L, shaft, T_M_ref, T_M,
+                                     T_d_hat, command[1], applied[0], applied[1])):
+            row[k] = value
     if plant.shape:
         omega_ref = np.repeat(omega_ref[:, None], plant.shape[0], axis=1)
     return SimResult(t=t, omega_ref=omega_ref, **series)

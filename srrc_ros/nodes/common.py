@@ -5,6 +5,7 @@ Nodes stay thin: they declare their parameters from tables here, turn messages i
 call srrc_ros.core and publish. All joint-space signals are stamped sensor_msgs/JointState.
 """
 
+from array import array as array_type
 from dataclasses import dataclass, fields
 import math
 import os
@@ -12,6 +13,7 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+import numpy as np
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -33,16 +35,16 @@ from sensor_msgs.msg import JointState
 
 from srrc_ros.core.config import ControlSettings, FEEDBACK_SIGNALS, unflatten
 from srrc_ros.core.profiles import Profile, PROFILE_TYPES
-from srrc_ros.core.rig import ConfigError, NS_PER_S, RigParams
+from srrc_ros.core.rig import ConfigError, NS_PER_S, RigParams, sample_time
 
 MOTOR, LOAD = 'motor', 'load'
 
 # Control topics are reliable (lockstep must not lose a sample). Subscriptions are shallow, so
-# a node never works through a backlog of old samples; publishers keep 100 ms of history at
+# a node never works through a backlog of old samples; publishers keep 1 s of history at
 # 1 kHz, so a slower reader such as the recorder loses nothing while it catches up.
 CONTROL_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
-PUBLISH_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+PUBLISH_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
@@ -239,6 +241,68 @@ def joint_message(stamp, names, position=None, velocity=None, effort=None):
     if effort is not None:
         msg.effort = [float(v) for v in effort]
     return msg
+
+
+class JointBuffer:
+    """
+    One preallocated stamped JointState, refilled for every sample (no per-message allocation).
+
+    ``fields`` are the JointState arrays to carry (e.g. ``('effort',)``), each with one entry per
+    joint of ``names``. ``fill(stamp, *values)`` writes the stamp [ns] and, per field, a
+    sequence of per-joint values (or one float for a one-joint message) and returns the
+    message. Publishing serializes at once, so refilling a published message is safe.
+    """
+
+    def __init__(self, names, fields):
+        self.msg = JointState()
+        self.msg.name = list(names)
+        for field in fields:
+            setattr(self.msg, field, [0.0] * len(names))
+        self.stamp = self.msg.header.stamp
+        self.arrays = [getattr(self.msg, field) for field in fields]
+        self.single = len(names) == 1
+
+    def fill(self, stamp, *values):
+        """Write ``stamp`` [ns] and the values (in the order of ``fields``); return the msg."""
+        self.stamp.sec, self.stamp.nanosec = divmod(stamp, NS_PER_S)
+        if self.single:
+            for array, value in zip(self.arrays, values):
+                array[0] = value
+        else:
+            for array, value in zip(self.arrays, values):
+                array[:] = array_type('d', value)
+        return self.msg
+
+
+class ProfileCache:
+    """
+    A Profile evaluated on blocks of sample times, for one value per sample in a node.
+
+    ``value(offset_ns)`` is ``profile(sample_time(offset_ns))``; offsets on the sample grid
+    (multiples of ``period_ns``) are read from a block of ``block`` samples evaluated at once
+    over the same times as ``core.simulation.simulate`` uses, so the node gets the numbers of
+    the offline simulation at a fraction of the per-call cost.
+    """
+
+    def __init__(self, profile, period_ns, block=1024):
+        self.profile = profile
+        self.period_ns = period_ns
+        self.block = block
+        self.first = None
+        self.values = ()
+
+    def value(self, offset_ns):
+        """Profile value at ``offset_ns`` after the first sample."""
+        index, rest = divmod(offset_ns, self.period_ns)
+        if rest or index < 0:
+            return self.profile(sample_time(offset_ns))
+        position = index - (self.first if self.first is not None else index + 1)
+        if not 0 <= position < len(self.values):
+            self.first, position = index, 0
+            ks = np.arange(index, index + self.block, dtype=np.int64)
+            self.values = np.asarray(self.profile(sample_time(ks * self.period_ns)),
+                                     dtype=float).tolist()
+        return self.values[position]
 
 
 def single_value(msg, joint, field):

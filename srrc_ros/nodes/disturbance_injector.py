@@ -9,19 +9,19 @@ chirp, M-sequence or piecewise, with start time and amplitude.
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from srrc_ros.core.rig import sample_time
 from srrc_ros.nodes.common import (
     CONTROL_QOS,
     current,
     declare,
     DIAGNOSTIC_PARAMS,
-    joint_message,
+    JointBuffer,
     LOAD,
     LoopDiagnostics,
     overlay,
     ParameterGate,
     profile_from,
     profile_params,
+    ProfileCache,
     PUBLISH_QOS,
     rig_from,
     RIG_PARAMS,
@@ -42,6 +42,8 @@ class DisturbanceInjectorNode(Node, SrrcNode):
         declare(self, RIG_PARAMS + DISTURBANCE_PARAMS + DIAGNOSTIC_PARAMS)
         self.rig = rig_from(current(self, RIG_PARAMS, 'rig.'))
         self.profile = self.build({})
+        self.profile_values = ProfileCache(self.profile, self.rig.period_ns)
+        self.load_buffer = JointBuffer([LOAD], ('effort',))
         self.gate = ParameterGate(self, self.build)
         self.diagnostics = LoopDiagnostics(self, self.rig.T_s)
         self.first_stamp = None
@@ -65,12 +67,13 @@ class DisturbanceInjectorNode(Node, SrrcNode):
             profile = self.gate.take()
             if profile is not None:
                 self.profile = profile
+                self.profile_values = ProfileCache(profile, self.rig.period_ns)
             if self.first_stamp is None:
                 self.first_stamp = stamp
-            self.last_torque = self.profile(sample_time(stamp - self.first_stamp))
+            self.last_torque = self.profile_values.value(stamp - self.first_stamp)
             self.last_stamp = stamp
             self.diagnostics.sample()
-        self.publisher.publish(joint_message(stamp, [LOAD], effort=[self.last_torque]))
+        self.publisher.publish(self.load_buffer.fill(stamp, self.last_torque))
 
 
 def main(args=None):

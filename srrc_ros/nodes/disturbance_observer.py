@@ -18,7 +18,7 @@ from srrc_ros.nodes.common import (
     current,
     declare,
     DIAGNOSTIC_PARAMS,
-    joint_message,
+    JointBuffer,
     LoopDiagnostics,
     MOTOR,
     overlay,
@@ -53,6 +53,8 @@ class DisturbanceObserverNode(Node, SrrcNode):
         self.references = {}
         self.last_stamp = None
         self.last_outputs = None
+        self.command_buffer = JointBuffer([MOTOR], ('effort',))
+        self.estimate_buffer = JointBuffer([MOTOR], ('effort',))
         self.command_publisher = self.create_publisher(
             JointState, 'motor_torque_command', PUBLISH_QOS)
         self.estimate_publisher = self.create_publisher(
@@ -113,8 +115,8 @@ class DisturbanceObserverNode(Node, SrrcNode):
 
     def publish(self, stamp, T_M, T_d_hat):
         """Publish the answer to sample ``stamp``."""
-        self.command_publisher.publish(joint_message(stamp, [MOTOR], effort=[T_M]))
-        self.estimate_publisher.publish(joint_message(stamp, [MOTOR], effort=[T_d_hat]))
+        self.command_publisher.publish(self.command_buffer.fill(stamp, T_M))
+        self.estimate_publisher.publish(self.estimate_buffer.fill(stamp, T_d_hat))
 
 
 def main(args=None):

@@ -35,7 +35,7 @@ from srrc_ros.nodes.common import (
     current,
     declare,
     DIAGNOSTIC_PARAMS,
-    joint_message,
+    JointBuffer,
     LOAD,
     LoopDiagnostics,
     MOTOR,
@@ -70,6 +70,7 @@ DRIVE_PARAMS = [
     Param('autostart', True, 'configure and activate at start-up'),
 ]
 STEADY = ClockType.STEADY_TIME
+SENT_KEPT = 100  # realtime: send times kept for the latency of late commands
 
 
 class DriveNode(LifecycleNode, SrrcNode):
@@ -127,6 +128,8 @@ class DriveNode(LifecycleNode, SrrcNode):
         self.diagnostics = LoopDiagnostics(self, self.rig.T_s)
         self.state_publisher = self.create_publisher(JointState, 'joint_states', PUBLISH_QOS)
         self.clock_publisher = self.create_publisher(ClockMessage, '/clock', PUBLISH_QOS)
+        self.state_buffer = JointBuffer((MOTOR, LOAD), ('position', 'velocity', 'effort'))
+        self.clock_message = ClockMessage()
         self.create_subscription(JointState, 'motor_torque_command', self.on_motor_command,
                                  CONTROL_QOS)
         self.create_subscription(JointState, 'load_torque_command', self.on_load_command,
@@ -304,17 +307,17 @@ class DriveNode(LifecycleNode, SrrcNode):
         return (MOTOR, LOAD) if self.settings['require_load_command'] else (MOTOR,)
 
     def publish_sample(self):
-        """Publish /clock and sample k; wait for its commands."""
+        """Publish sample k and /clock; wait for its commands."""
         feedback = self.backend.read()
         stamp = self.k * self.period_ns
-        clock = ClockMessage()
-        clock.clock.sec, clock.clock.nanosec = divmod(stamp, NS_PER_S)
-        self.clock_publisher.publish(clock)
-        self.last_sample = joint_message(stamp, (MOTOR, LOAD), feedback.position,
-                                         feedback.velocity, feedback.effort)
+        self.last_sample = self.state_buffer.fill(stamp, feedback.position, feedback.velocity,
+                                                  feedback.effort)
         self.commands = {}
         self.waiting_since = time.monotonic_ns()
-        self.send(self.last_sample)
+        self.send(self.last_sample)  # the loop's critical path first, then /clock
+        clock = self.clock_message.clock
+        clock.sec, clock.nanosec = divmod(stamp, NS_PER_S)
+        self.clock_publisher.publish(self.clock_message)
         self.diagnostics.sample()
 
     def send(self, msg):
@@ -353,10 +356,12 @@ class DriveNode(LifecycleNode, SrrcNode):
         feedback = self.backend.read()
         stamp = self.get_clock().now().nanoseconds
         if feedback.fresh:
-            msg = joint_message(stamp, (MOTOR, LOAD), feedback.position, feedback.velocity,
-                                feedback.effort)
-            self.sent_wall_ns = {stamp: now_wall, **{
-                s: w for s, w in self.sent_wall_ns.items() if now_wall - w < NS_PER_S // 10}}
+            msg = self.state_buffer.fill(stamp, feedback.position, feedback.velocity,
+                                         feedback.effort)
+            sent = self.sent_wall_ns
+            sent[stamp] = now_wall
+            if len(sent) > SENT_KEPT:  # keep the last 100 ms at 1 kHz (oldest first)
+                del sent[next(iter(sent))]
             self.state_publisher.publish(msg)
             self.last_sample_stamp = stamp
         else:

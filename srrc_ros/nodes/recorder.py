@@ -18,8 +18,9 @@ Executor (parameter ``executor``):
 Start-up order (parameters ``drive_topics``, ``wait_for_topics``, ``match_timeout_s``): the
 drive's topics (``joint_states`` and ``/clock`` by default) are subscribed last, only once
 every other recorded topic is matched: a publisher of a drive topic is in the graph (so the
-drive, which ``srrc-rig`` starts after everything else, is up), and every other topic that has
-publishers in the graph has all of them matched by the recorder's subscription
+drive, which ``srrc-rig`` starts after everything else, is up; a drive topic in the recorder's
+namespace counts first, so another rig's global ``/clock`` does not open the gate), and every
+other topic that has publishers in the graph has all of them matched by the recorder's subscription
 (``Subscription.get_publisher_count()`` against the graph's ``count_publishers``, not counting
 best-effort publishers, which a reliable subscription never matches). A topic nobody publishes
 (``speed_reference`` when the speed controller takes its reference from that topic, and no
@@ -118,10 +119,10 @@ class Recorder(Node):
         self.declare_parameter('executor', 'events')
         self.declare_parameter('drive_topics', list(DRIVE_TOPICS), ParameterDescriptor(
             description='topics subscribed only once every other topic is matched'))
-        self.declare_parameter('wait_for_topics', [], ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING_ARRAY,
+        # [''] rather than []: rclpy types an empty list default as a byte array.
+        self.declare_parameter('wait_for_topics', [''], ParameterDescriptor(
             description='topics that must be matched before the drive topics are subscribed '
-                        '(empty: every other topic with publishers in the graph)'))
+                        "(['']: every other topic with publishers in the graph)"))
         self.declare_parameter('match_timeout_s', 10.0)
         bag_path = self.get_parameter('bag_path').value
         if not bag_path:
@@ -150,7 +151,7 @@ class Recorder(Node):
             'drive_topics').value}
         self.deferred = [t for t in self.topics if t in drive_topics]
         self.wait_for = [self.resolve_topic_name(t) for t in self.get_parameter(
-            'wait_for_topics').value]
+            'wait_for_topics').value if t]
         self.gate_open = not self.deferred
         self.gate_since = time.monotonic()
         for topic in self.topics:
@@ -195,7 +196,9 @@ class Recorder(Node):
         """Subscribe the drive topics once everything else is matched (module docstring)."""
         if self.gate_open or self.closed:
             return
-        drive_up = any(self.count_publishers(t) > 0 for t in self.deferred)
+        namespace = self.get_namespace().rstrip('/') + '/'
+        own = [t for t in self.deferred if namespace != '/' and t.startswith(namespace)]
+        drive_up = any(self.count_publishers(t) > 0 for t in own or self.deferred)
         unmatched = self.unmatched_topics()
         waited = time.monotonic() - self.gate_since
         timed_out = waited > self.get_parameter('match_timeout_s').value
@@ -211,10 +214,11 @@ class Recorder(Node):
         elif not drive_up:
             self.get_logger().info(f'no publisher of {", ".join(self.deferred)} after '
                                    f'{waited:.1f} s; subscribing anyway')
+        else:
+            self.get_logger().info(f'every publisher matched after {waited:.2f} s; '
+                                   f'subscribing {", ".join(self.deferred)}')
         for topic in self.deferred:
             self._subscribe_known(topic)
-        self.get_logger().info(f'matched; subscribed {", ".join(self.deferred)} '
-                               f'after {waited:.2f} s')
 
     def _subscribe(self, topic, msg_type):
         type_name = '{}/msg/{}'.format(msg_type.__module__.split('.')[0], msg_type.__name__)

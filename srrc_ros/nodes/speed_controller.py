@@ -12,7 +12,6 @@ from sensor_msgs.msg import JointState
 
 from srrc_ros.core.blocks import SpeedController
 from srrc_ros.core.design import torque_reference_limit
-from srrc_ros.core.rig import sample_time
 from srrc_ros.nodes.common import (
     control_from,
     CONTROL_PARAMS,
@@ -20,7 +19,7 @@ from srrc_ros.nodes.common import (
     current,
     declare,
     DIAGNOSTIC_PARAMS,
-    joint_message,
+    JointBuffer,
     LOAD,
     LoopDiagnostics,
     MOTOR,
@@ -29,6 +28,7 @@ from srrc_ros.nodes.common import (
     ParameterGate,
     profile_from,
     profile_params,
+    ProfileCache,
     PUBLISH_QOS,
     rig_from,
     RIG_PARAMS,
@@ -61,6 +61,8 @@ class SpeedControllerNode(Node, SrrcNode):
         self.last_stamp = None
         self.last_outputs = None
         self.topic_reference = 0.0
+        self.torque_buffer = JointBuffer([MOTOR], ('effort',))
+        self.reference_buffer = JointBuffer([MOTOR], ('velocity',))
         self.torque_publisher = self.create_publisher(JointState, 'torque_reference', PUBLISH_QOS)
         if self.source == 'profile':
             self.reference_publisher = self.create_publisher(
@@ -86,6 +88,7 @@ class SpeedControllerNode(Node, SrrcNode):
     def apply_settings(self, settings):
         """Take validated settings (at start-up, or at the start of a sample)."""
         control, design, self.reference, self.source = settings
+        self.reference_values = ProfileCache(self.reference, self.rig.period_ns)
         if control.feedback == 'load' and getattr(self, 'feedback', None) != 'load':
             self.get_logger().warning(
                 'control.feedback is load: a PI on load speed designed for the rigid body '
@@ -128,7 +131,7 @@ class SpeedControllerNode(Node, SrrcNode):
         if self.first_stamp is None:
             self.first_stamp = stamp
         if self.source == 'profile':
-            omega_ref = self.reference(sample_time(stamp - self.first_stamp))
+            omega_ref = self.reference_values.value(stamp - self.first_stamp)
         else:
             omega_ref = self.topic_reference
         T_M_ref = float(self.controller.update(omega_ref, omega))
@@ -140,9 +143,9 @@ class SpeedControllerNode(Node, SrrcNode):
 
     def publish(self, stamp, omega_ref, T_M_ref):
         """Publish the answer to sample ``stamp``."""
-        self.torque_publisher.publish(joint_message(stamp, [MOTOR], effort=[T_M_ref]))
+        self.torque_publisher.publish(self.torque_buffer.fill(stamp, T_M_ref))
         if self.source == 'profile':
-            self.reference_publisher.publish(joint_message(stamp, [MOTOR], velocity=[omega_ref]))
+            self.reference_publisher.publish(self.reference_buffer.fill(stamp, omega_ref))
 
 
 def main(args=None):

@@ -259,27 +259,36 @@ def judge(results, responses, omega_a):
         "come from the loop's own dynamics here."))
     slow_ref_peak, slow_ref_at = peak(responses[('slow RRC', 'fr_ref')], 0.1 * omega_a,
                                       10 * omega_a)
+    load_peaks = {label: peak(responses[(label, 'fr_load')], 0.1 * omega_a, 10 * omega_a)
+                  for label in TABLE1.values()}
     residuals = {key: m[key]['residual_omega_L'] for key in TABLE1}
     claims.append((
         'Slow RRC gives stable responses without a sharp peak (Fig. 9c).',
         slow_ref_peak < math.sqrt(2) and m['slow_rrc']['overshoot_pct'] < 10.0
-        and residuals['slow_rrc'] == min(residuals.values()),
+        and residuals['slow_rrc'] == min(residuals.values())
+        and load_peaks['slow RRC'][0] == min(p for p, _ in load_peaks.values()),
         f'peak |ω_L/ω_ref| = {slow_ref_peak:.2f} at {slow_ref_at:.0f} rad/s (reproduced if '
         f"< 3 dB); overshoot {m['slow_rrc']['overshoot_pct']:.1f} % (< 10 %); residual "
-        f'vibration the smallest of the three: '
-        + ', '.join(f'{TABLE1[k]} {v:.3g}' for k, v in residuals.items()) + ' rad/s.'))
+        'vibration the smallest of the three ('
+        + ', '.join(f'{TABLE1[k]} {v:.3g}' for k, v in residuals.items()) + ' rad/s); highest '
+        '|ω_L/T_L| the lowest of the three ('
+        + ', '.join(f'{label} {p:.3g} at {w:.0f} rad/s' for label, (p, w) in load_peaks.items())
+        + ').'))
     fig7 = {r0: results[f'fig7_r0_{r0}']['metrics'] for r0 in FIG7_R0}
-    works = all(abs(v['steady_state_error']) < 0.02 and v['overshoot_pct'] < 30.0
+    works = all(abs(v['steady_state_error']) < 0.02 and v['residual_omega_L'] < 0.05
                 and math.isfinite(v.get('recovery_time_s', math.nan)) for v in fig7.values())
     claims.append((
         'With K = 5 the design works across R0 = 0.2, 1 and 5 (Fig. 7), despite 10-20 % '
         'parameter errors, backlash and the torque limiter.',
         works,
-        '; '.join(f"R0 = {r0}: overshoot {v['overshoot_pct']:.1f} %, steady-state error "
+        '; '.join(f"R0 = {r0}: overshoot {v['overshoot_pct']:.1f} %, residual vibration "
+                  f"{v['residual_omega_L']:.3g}, steady-state error "
                   f"{v['steady_state_error']:.3g}, load-step dip {v.get('dip', math.nan):.3g}, "
                   f"recovered in {v.get('recovery_time_s', math.nan):.2f} s"
                   for r0, v in fig7.items())
-        + ' (reproduced if every run settles within 2 %, overshoots < 30 % and recovers).'))
+        + ' (works = settles within 2 % of the step, residual vibration below 5 % of it, and '
+        'recovers from the load step; the overshoot is reported, not judged, as the paper '
+        'gives no number for it).'))
     return claims
 
 

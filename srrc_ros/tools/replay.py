@@ -1,6 +1,7 @@
 """srrc-replay: publish a recorded bag again, with its original timing and a /clock.
 
-``srrc-replay BAG [--rate R] [--topics T ...] [--start S] [--loop] [--remap OLD:=NEW ...]``
+``srrc-replay BAG [--rate R] [--topics T ...] [--start S] [--loop] [--remap OLD:=NEW ...]
+[--clock-hz HZ] [--lockstep TOPIC [--lockstep-timeout S]] [--wait S] [--quiet]``
 
 Messages are published as the recorded CDR bytes (``Publisher.publish(bytes)`` publishes a
 serialized message without re-serialization), spaced like their log times divided by ``R``
@@ -9,6 +10,17 @@ times: just before every message whose log time is later than the last clock sen
 ``--clock-hz`` (bag time) while waiting between messages, so nodes with ``use_sim_time:=true``
 see the recorded time line. A recorded ``/clock`` is not replayed (the
 generated one replaces it) unless named in ``--topics``.
+
+``--lockstep TOPIC`` replays sample by sample instead, for stamp-driven nodes (the suite's):
+the messages are grouped by header stamp (a ``/clock`` message by its time) in stamp order;
+for each sample the replayer publishes ``/clock`` = the stamp (unless the recorded /clock is
+replayed), then the sample's messages, then waits until ``TOPIC`` carries a message with that
+stamp (the node's answer) before the next sample; an unanswered sample is sent again every
+0.2 s, and after ``--lockstep-timeout`` seconds it is counted as unanswered (exit status 1)
+and the replay goes on. Answers are expected as JointState (the suite's topics). Like the
+lockstep drive it runs as fast as the node answers and never loses a sample, where timed
+replay reproduces the bursts of the recording (a recorder that lagged received some samples
+microseconds apart) and can overrun a node's shallow (depth 10) subscriptions.
 """
 
 import argparse
@@ -16,9 +28,10 @@ import sys
 import time
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
 
 from srrc_ros.bag import schemas
 from srrc_ros.bag.reader import read_bag
@@ -37,6 +50,26 @@ def parse_remaps(items):
         old, new = item.split(':=', 1)
         remaps['/' + old.lstrip('/')] = '/' + new.lstrip('/')
     return remaps
+
+
+def stamp_ns(msg):
+    """Header stamp (or a Clock's time) of a decoded message in ns; None when it has none."""
+    stamp = getattr(msg, 'clock', None) or getattr(getattr(msg, 'header', None), 'stamp', None)
+    return None if stamp is None else stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def group_by_stamp(bag, messages):
+    """``[(stamp ns, [RawMessage, ...])]`` in stamp order (file order within a sample).
+
+    Messages without a stamp raise ValueError: lockstep replay needs stamped messages.
+    """
+    groups = {}
+    for msg in messages:
+        stamp = stamp_ns(bag.decoder(msg.topic)(msg.data))
+        if stamp is None:
+            raise ValueError(f'{msg.topic} has no header stamp: cannot replay it in lockstep')
+        groups.setdefault(stamp, []).append(msg)
+    return sorted(groups.items())
 
 
 def select_messages(bag, topics=None, start_s=0.0):
@@ -75,14 +108,70 @@ class Replayer:
         self.published = {t: 0 for t in self.publishers}
 
     def wait_for_subscribers(self, timeout_s):
-        """Wait up to ``timeout_s`` until every publisher has a subscriber; returns whether so."""
+        """Wait until every publisher has a subscriber; returns whether so within timeout_s.
+
+        In lockstep replay the answer subscription must have a publisher, too.
+        """
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if all(p.get_subscription_count() > 0 for p in self.publishers.values()):
+            answers = getattr(self, 'answer_subscription', None)
+            if all(p.get_subscription_count() > 0 for p in self.publishers.values()) and (
+                    answers is None or answers.get_publisher_count() > 0):
                 time.sleep(0.2)   # let the reliable endpoints finish matching
                 return True
             time.sleep(0.02)
         return False
+
+    def expect_answers(self, answer_topic, msg_class=JointState):
+        """Subscribe to the answers of lockstep replay (call before wait_for_subscribers)."""
+        self.answer_topic = answer_topic
+        self.answered = set()
+        self.answer_subscription = self.node.create_subscription(
+            msg_class, answer_topic, lambda m: self.answered.add(stamp_ns(m)), REPLAY_QOS)
+
+    def run_lockstep(self, timeout_s=2.0, resend_s=0.2):
+        """Publish sample by sample, waiting for the answer topic (module docstring).
+
+        A sample still unanswered after ``resend_s`` is published again (a reader that had
+        only just matched may have missed it; the suite's nodes answer a repeat again without
+        a state change), as the lockstep drive re-sends.
+
+        :returns: ``(samples published, samples not answered within timeout_s)``.
+        """
+        executor = SingleThreadedExecutor(context=self.node.context)
+        executor.add_node(self.node)
+        replay_clock = '/clock' in self.publishers
+        unanswered = 0
+        groups = group_by_stamp(self.bag, self.messages)
+        wall0 = time.monotonic()
+
+        def send(stamp, group):
+            if self.clock_pub is not None and not replay_clock:
+                self._clock(stamp)
+            for msg in group:
+                self.publishers[msg.topic].publish(msg.data)
+                self.published[msg.topic] += 1
+
+        try:
+            for stamp, group in groups:
+                send(stamp, group)
+                sent = time.monotonic()
+                deadline = sent + timeout_s
+                while stamp not in self.answered and time.monotonic() < deadline:
+                    executor.spin_once(timeout_sec=0.005)
+                    if stamp not in self.answered and time.monotonic() - sent > resend_s:
+                        send(stamp, group)
+                        sent = time.monotonic()
+                if stamp not in self.answered:
+                    unanswered += 1
+        finally:
+            executor.remove_node(self.node)
+            executor.shutdown()
+        if self.progress:
+            print(f'[srrc-replay] done: {len(groups)} samples in lockstep on '
+                  f'{self.answer_topic} in {time.monotonic() - wall0:.2f} s, '
+                  f'{unanswered} unanswered', file=sys.stderr, flush=True)
+        return len(groups), unanswered
 
     def _clock(self, stamp_ns):
         msg = Clock()
@@ -152,6 +241,11 @@ def build_parser():
                         help='/clock rate in bag time, Hz (0: no /clock)')
     parser.add_argument('--wait', type=float, default=2.0,
                         help='wait up to S seconds for subscribers before starting')
+    parser.add_argument('--lockstep', metavar='TOPIC',
+                        help='replay sample by sample, waiting for a message of each stamp '
+                             'on TOPIC (the answer of the node under test)')
+    parser.add_argument('--lockstep-timeout', type=float, default=2.0,
+                        help='lockstep: seconds to wait for an answer before going on')
     parser.add_argument('--quiet', action='store_true', help='no progress output')
     return parser
 
@@ -167,24 +261,30 @@ def main(argv=None):
     bag = read_bag(args.bag)
     rclpy.init(args=['srrc-replay'] + ros_args)
     node = rclpy.create_node('replay')
+    unanswered = 0
     try:
         replayer = Replayer(node, bag, args.topics, args.start, args.rate,
                             parse_remaps(args.remap), args.clock_hz, not args.quiet)
+        if args.lockstep:
+            replayer.expect_answers('/' + args.lockstep.lstrip('/'))
         replayer.wait_for_subscribers(args.wait)
         while True:
-            replayer.run_once()
+            if args.lockstep:
+                unanswered += replayer.run_lockstep(args.lockstep_timeout)[1]
+            else:
+                replayer.run_once()
             if not args.loop:
                 break
         # Give reliable readers a moment to fetch the last samples before the writer goes.
         time.sleep(0.5)
-        print('published ' + ', '.join(f'{t}: {n}' for t, n in replayer.published.items()),
-              flush=True)
+        print('published ' + ', '.join(f'{t}: {n}' for t, n in replayer.published.items())
+              + (f'; {unanswered} samples unanswered' if args.lockstep else ''), flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return 1 if unanswered else 0
 
 
 if __name__ == '__main__':

@@ -19,7 +19,7 @@ import time
 
 import yaml
 
-from srrc_ros.core.config import load_experiment
+from srrc_ros.core.config import load_experiment, node_parameters, read_parameter_file
 from srrc_ros.core.rig import ConfigError
 from srrc_ros.tools.common import confine_dds, confine_this_process
 
@@ -73,9 +73,21 @@ class Plan:
             node == 'drive') else {}
         if node == 'recorder':
             overrides['bag_path'] = str(self.args.bag.resolve())
+            overrides['wait_for_topics'] = self.published_topics()
         if self.args.use_sim_time and node in CONTROLLERS:
             overrides['use_sim_time'] = True
         return overrides
+
+    def published_topics(self):
+        """The controller topics this run publishes: the recorder waits until all match."""
+        speed = node_parameters(read_parameter_file(self.args.params), 'speed_controller',
+                                self.namespace)
+        topics = {'speed_controller': ['torque_reference'] + (
+                      ['speed_reference'] if speed.get('reference_source', 'profile') ==
+                      'profile' else []),
+                  'disturbance_observer': ['motor_torque_command', 'disturbance_estimate'],
+                  'disturbance_injector': ['load_torque_command']}
+        return [t for node in self.nodes for t in topics.get(node, [])]
 
     def write_overrides(self, directory):
         """

@@ -1,0 +1,96 @@
+"""
+The plain per-sample Python reference loop of the closed loop (pure floats, math module).
+
+The same model and the same discrete blocks as ``core.simulation.simulate`` for one rig,
+written the way a first implementation would be: one function, Python floats, ``math``, no
+numpy in the loop. The benchmark times it next to ``simulate`` and the batched Monte Carlo and
+checks that it computes the same numbers.
+"""
+
+import math
+
+from srrc_ros.core.design import torque_reference_limit
+from srrc_ros.core.rig import sample_time
+
+
+def _sign(x):
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0 * x)
+
+
+def _clip(x, limit):
+    return -limit if x < -limit else (limit if x > limit else x)
+
+
+def reference_loop(experiment):
+    """
+    Simulate ``experiment`` sample by sample; returns ``{'omega_M': [...], ...}`` lists.
+
+    Covers the nominal controller (2-DOF PI with conditional anti-windup, observer and
+    resonance ratio feedback, limiter) and the true plant (sub-stepped semi-implicit Euler,
+    dead zone, Coulomb friction, ideal encoder); ``delay_samples`` is honoured.
+    """
+    rig, plant = experiment.rig, experiment.true_rig
+    design = experiment.control.design(rig)
+    n = experiment.num_samples
+    times = [sample_time(k * rig.period_ns) for k in range(n)]
+    omega_ref = [float(v) for v in experiment.reference(times)]
+    T_L_cmd = [float(v) for v in experiment.disturbance(times)]
+    motor_feedback = experiment.control.feedback == 'motor'
+    # controller (nominal rig)
+    T_s = rig.T_s
+    K_p, K_i, b = design.K_p, design.K_i, design.b
+    ref_limit = torque_reference_limit(rig.T_M_max, design.K, design.alpha)
+    gain = rig.J_M0 / design.T_q
+    pole = math.exp(-T_s / design.T_q)
+    K = design.K
+    alpha = (rig.J_M0 + K * rig.J_L) / (rig.J_M0 + rig.J_L)
+    T_M_limit = rig.T_M_max
+    # plant (true rig)
+    h = plant.T_s / plant.substeps
+    h_J_M, h_J_L = h / plant.J_M0, h / plant.J_L
+    loss_M, loss_L = plant.F_M * h_J_M, plant.F_L * h_J_L
+    K_s, C_s, backlash = plant.K_s, plant.C_s, plant.backlash
+    B_M, B_L = plant.B_M, plant.B_L
+    theta_M = theta_L = omega_M = omega_L = 0.0
+    integral = 0.0
+    state = 0.0
+    held_M = held_L = 0.0
+    out = {name: [] for name in ('omega_M', 'omega_L', 'T_M', 'T_M_ref', 'T_d_hat')}
+    for k in range(n):
+        out['omega_M'].append(omega_M)
+        out['omega_L'].append(omega_L)
+        # speed controller
+        omega = omega_M if motor_feedback else omega_L
+        error = omega_ref[k] - omega
+        candidate = integral + K_i * T_s * error
+        unlimited = K_p * (b * omega_ref[k] - omega) + candidate
+        T_M_ref = _clip(unlimited, ref_limit)
+        if not (unlimited != T_M_ref and error * unlimited > 0.0):
+            integral = candidate
+        # observer and resonance ratio feedback
+        T_d_hat = state - gain * omega_M
+        T_M = _clip(alpha * T_M_ref + (1.0 - K) * T_d_hat, T_M_limit)
+        state = pole * state + (1.0 - pole) * (T_M + gain * omega_M)
+        out['T_M'].append(T_M)
+        out['T_M_ref'].append(T_M_ref)
+        out['T_d_hat'].append(T_d_hat)
+        # plant over one period, zero-order hold
+        if experiment.delay_samples:
+            apply_M, apply_L, held_M, held_L = held_M, held_L, T_M, T_L_cmd[k]
+        else:
+            apply_M, apply_L = T_M, T_L_cmd[k]
+        apply_M = _clip(apply_M, plant.T_M_max)
+        apply_L = _clip(apply_L, plant.T_L_max)
+        for _ in range(plant.substeps):
+            twist = theta_M - theta_L
+            magnitude = abs(twist)
+            shaft = K_s * _sign(twist) * max(magnitude - backlash, 0.0)
+            if magnitude >= backlash:
+                shaft += C_s * (omega_M - omega_L)
+            new_M = omega_M + h_J_M * (apply_M - shaft - B_M * omega_M)
+            new_L = omega_L + h_J_L * (shaft - apply_L - B_L * omega_L)
+            omega_M = _sign(new_M) * max(abs(new_M) - loss_M, 0.0)
+            omega_L = _sign(new_L) * max(abs(new_L) - loss_L, 0.0)
+            theta_M += h * omega_M
+            theta_L += h * omega_L
+    return out

@@ -1,0 +1,491 @@
+"""
+srrc-bench: loop rate against the rclpy floor, real-time deadlines, simulation and recording.
+
+Runs, in one invocation (issue 8): (1) the lockstep graph (separate processes and one
+process) beside the bare three-hop echo floor, (2) the real-time rig at 1 kHz with the
+recorder, (3) core simulation throughput beside a plain per-sample Python loop, (4) recorder
+throughput and CPU share. Writes ``bench/results.json`` and prints a Markdown table. Every
+timing is reported next to its reference measured in the same run; the machine is shared, so
+nothing here passes or fails on an absolute time. ``--smoke`` uses tiny sizes (the tests).
+"""
+
+import argparse
+import json
+import math
+import os
+from pathlib import Path
+import platform
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+import yaml
+
+from srrc_ros.tools.common import config_path, confine_dds, PACKAGE_DIR
+
+BENCHMARKS = ('lockstep', 'realtime', 'core', 'recorder')
+SIZES = {
+    'full': {'echo_samples': 10000, 'lockstep_duration': 10.0, 'rounds': 2,
+             'realtime_duration': 60.0, 'sim_duration': 10.0, 'mc_variants': 1000,
+             'mc_duration': 40.0, 'recorder_rates': [500, 1000, 2000, 4000],
+             'recorder_topics': 6, 'recorder_seconds': 5.0},
+    'smoke': {'echo_samples': 300, 'lockstep_duration': 0.3, 'rounds': 1,
+              'realtime_duration': 2.0, 'sim_duration': 0.2, 'mc_variants': 20,
+              'mc_duration': 0.2, 'recorder_rates': [200], 'recorder_topics': 2,
+              'recorder_seconds': 1.0},
+}
+DRIVE_STATUS = '/rig/drive: loop'
+
+
+def parse_args(argv=None):
+    """Command-line interface."""
+    parser = argparse.ArgumentParser(prog='srrc-bench', description=__doc__.split('\n\n')[0])
+    parser.add_argument('--smoke', action='store_true', help='tiny sizes (seconds, not minutes)')
+    parser.add_argument('--only', nargs='+', choices=BENCHMARKS, default=list(BENCHMARKS))
+    parser.add_argument('--out', type=Path, default=Path('bench') / 'results.json')
+    parser.add_argument('--params', type=Path, default=config_path('table1_slow_rrc.yaml'))
+    parser.add_argument('--rounds', type=int, help='lockstep/echo repetitions (median)')
+    parser.add_argument('--echo-samples', type=int)
+    parser.add_argument('--lockstep-duration', type=float, help='rig time per lockstep run [s]')
+    parser.add_argument('--realtime-duration', type=float, help='real-time run length [s]')
+    parser.add_argument('--mc-variants', type=int)
+    parser.add_argument('--mc-duration', type=float, help='rig time per variant [s]')
+    parser.add_argument('--sim-duration', type=float, help='scalar simulate / plain loop [s]')
+    parser.add_argument('--recorder-rates', type=int, nargs='+', help='msg/s per topic')
+    parser.add_argument('--recorder-topics', type=int)
+    parser.add_argument('--recorder-seconds', type=float)
+    args = parser.parse_args(argv)
+    sizes = dict(SIZES['smoke' if args.smoke else 'full'])
+    for key in sizes:
+        if getattr(args, key, None) is not None:
+            sizes[key] = getattr(args, key)
+    args.sizes = sizes
+    return args
+
+
+# -- processes ---------------------------------------------------------------------------------
+
+def child_env():
+    """Environment of every child: confined DDS, this checkout importable, unbuffered."""
+    env = confine_dds()
+    env['PYTHONUNBUFFERED'] = '1'
+    root = str(PACKAGE_DIR.parent)
+    env['PYTHONPATH'] = os.pathsep.join([root] + [p for p in env.get('PYTHONPATH', '').split(
+        os.pathsep) if p and p != root])
+    env.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
+    return env
+
+
+def start(module, *args, log=None):
+    """Start ``python -m module`` in its own process group; stdout piped (text)."""
+    return subprocess.Popen([sys.executable, '-m', module, *map(str, args)], env=child_env(),
+                            stdout=subprocess.PIPE, stderr=log or subprocess.DEVNULL,
+                            stdin=subprocess.DEVNULL, text=True, start_new_session=True)
+
+
+def stop(proc, timeout=15.0):
+    """SIGINT, then SIGKILL the process group; return the exit code."""
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGINT)
+            proc.wait(timeout)
+        except (ProcessLookupError, subprocess.TimeoutExpired):
+            pass
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait()
+    return proc.returncode
+
+
+def json_line(proc, timeout):
+    """The last JSON line a process prints before it exits (or None)."""
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        stop(proc)
+        out, _ = proc.communicate()
+    for line in reversed((out or '').splitlines()):
+        if line.startswith('{'):
+            return json.loads(line)
+    return None
+
+
+def cpu_seconds(pid):
+    """User + system CPU time of a process [s] from /proc/<pid>/stat."""
+    with open(f'/proc/{pid}/stat') as stream:
+        fields = stream.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+class DiagnosticsListener:
+    """Collect /diagnostics in this process (own context, background spin thread)."""
+
+    def __init__(self):
+        from diagnostic_msgs.msg import DiagnosticArray
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node('bench_diagnostics', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.statuses = []
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self.on_array, 100)
+        self.running = True
+        self.thread = threading.Thread(target=self.spin, daemon=True)
+        self.thread.start()
+
+    def on_array(self, array):
+        """Keep every status as (name, {key: value})."""
+        for status in array.status:
+            self.statuses.append((status.name, {kv.key: kv.value for kv in status.values}))
+
+    def spin(self):
+        """Spin until closed."""
+        while self.running:
+            self.executor.spin_once(timeout_sec=0.1)
+
+    def take(self, name=DRIVE_STATUS):
+        """Return and forget the collected windows of status ``name`` (values as numbers)."""
+        windows = [{k: number(v) for k, v in values.items()}
+                   for n, values in self.statuses if n == name]
+        self.statuses = []
+        return windows
+
+    def close(self):
+        """Stop spinning and shut the context down."""
+        self.running = False
+        self.thread.join()
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.context)
+
+
+def number(text):
+    """A diagnostic value as a float when it is one."""
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def write_params(base, directory, name, **drive):
+    """``base`` with drive parameters overridden (written as a new file)."""
+    document = yaml.safe_load(Path(base).read_text())
+    document.setdefault('/**/drive', {}).setdefault('ros__parameters', {}).update(drive)
+    path = Path(directory) / f'{name}.yaml'
+    path.write_text(yaml.safe_dump(document))
+    return path
+
+
+def run_rig(params, listener, *extra, timeout=600.0):
+    """Run srrc-rig to completion; return (exit code, drive windows, wall seconds)."""
+    listener.take()
+    started = time.monotonic()
+    proc = start('srrc_ros.tools.rig', '--params', params, '--quiet', *extra)
+    try:
+        proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        stop(proc)
+    time.sleep(0.5)  # the last /diagnostics
+    return proc.returncode, listener.take(), time.monotonic() - started
+
+
+# -- 1. lockstep vs the echo floor ---------------------------------------------------------------
+
+def echo_rate(samples, single_process):
+    """Samples/s of the bare three-hop echo (three processes, or three nodes in one)."""
+    module = 'srrc_ros.bench.echo'
+    if single_process:
+        result = json_line(start(module, '--role', 'all', '--samples', samples), 300.0)
+    else:
+        relays = [start(module, '--role', role) for role in ('relay1', 'relay2')]
+        try:
+            result = json_line(start(module, '--role', 'source', '--samples', samples), 300.0)
+        finally:
+            for relay in relays:
+                stop(relay)
+    if not result or 'rate' not in result:
+        raise RuntimeError(f'echo failed: {result}')
+    return result['rate']
+
+
+def loop_rate(windows):
+    """Samples/s of the drive from its diagnostics windows (first and last left out)."""
+    usable = [w for w in windows if w.get('samples', 0) > 1 and 'period_mean_s' in w]
+    if len(usable) >= 3:
+        usable = usable[1:-1]
+    periods = [w['samples'] - 1 for w in usable]
+    if not usable or not sum(periods):
+        return math.nan
+    return sum(periods) / sum(n * w['period_mean_s'] for n, w in zip(periods, usable))
+
+
+def bench_lockstep(args, work, listener):
+    """Graph and echo rates, both layouts, interleaved rounds; medians and ratios."""
+    sizes = args.sizes
+    params = write_params(args.params, work, 'lockstep', mode='lockstep',
+                          duration=sizes['lockstep_duration'])
+    rows = {}
+    for layout, single in (('separate processes', False), ('one process', True)):
+        echo, graph = [], []
+        for _ in range(sizes['rounds']):
+            echo.append(echo_rate(sizes['echo_samples'], single))
+            code, windows, _ = run_rig(params, listener,
+                                       *(['--single-process'] if single else []))
+            if code != 0:
+                raise RuntimeError(f'lockstep rig failed ({layout}): exit {code}')
+            graph.append(loop_rate(windows))
+        ratios = [g / e for g, e in zip(graph, echo)]
+        rows[layout] = {'echo_rate': statistics.median(echo),
+                        'graph_rate': statistics.median(graph),
+                        'ratio': statistics.median(ratios),
+                        'echo_rates': echo, 'graph_rates': graph, 'ratios': ratios}
+    return {'executor': os.environ.get('SRRC_EXECUTOR', 'events'), 'layouts': rows,
+            'samples_per_run': int(round(sizes['lockstep_duration'] * 1000)) + 1}
+
+
+# -- 2. real time at 1 kHz ----------------------------------------------------------------------
+
+def bench_realtime(args, work, listener):
+    """60 s at 1 kHz with every node and the recorder; drive diagnostics and the bag."""
+    duration = args.sizes['realtime_duration']
+    params = write_params(args.params, work, 'realtime', mode='realtime', duration=duration)
+    bag = Path(work) / 'realtime_bag'
+    code, windows, wall = run_rig(params, listener, '--mode', 'realtime', '--bag', bag,
+                                  timeout=duration + 120.0)
+    full = [w for w in windows if w.get('samples', 0) > 1 and 'latency_p50_s' in w]
+    steady = full[1:-1] if len(full) >= 3 else full
+    samples = sum(w.get('samples', 0) for w in windows)
+    missed = max([w.get('total missed', 0.0) for w in windows] or [0.0])
+    published = max([w.get('samples published', 0.0) for w in windows] or [0.0])
+    result = {
+        'exit_code': code, 'duration_s': duration, 'windows': len(windows), 'samples': samples,
+        'missed': missed, 'miss_ratio': missed / samples if samples else math.nan,
+        'latency_p50_s': statistics.median([w['latency_p50_s'] for w in full]) if full
+        else math.nan,
+        'latency_p99_s_median_window': statistics.median([w['latency_p99_s'] for w in steady])
+        if steady else math.nan,
+        'latency_p99_s_worst_window': max([w['latency_p99_s'] for w in full] or [math.nan]),
+        'latency_max_s': max([w['latency_max_s'] for w in full] or [math.nan]),
+        'period_jitter_s': math.sqrt(statistics.fmean([w['period_jitter_s'] ** 2 for w in full]))
+        if full else math.nan,
+        'period_max_s': max([w.get('period_max_s', math.nan) for w in full] or [math.nan]),
+        'windows_detail': windows,
+    }
+    result['bag'] = bag_counts(bag, published)
+    return result
+
+
+def bag_counts(bag, published):
+    """Messages per topic in the bag next to the samples the drive published."""
+    from srrc_ros.bag.reader import Bag
+    try:
+        topics = Bag(bag).topics
+    except (OSError, ValueError) as error:
+        return {'error': str(error)}
+    counts = {name: info.count for name, info in topics.items()}
+    return {'counts': counts, 'drive_samples_published': published,
+            'joint_states_lost': published - counts.get('/rig/joint_states', 0)
+            if published else None}
+
+
+# -- 3. core simulation --------------------------------------------------------------------------
+
+def bench_core(args):
+    """Scalar simulate and batched Monte Carlo beside the plain per-sample Python loop."""
+    import dataclasses
+
+    import numpy as np
+
+    from srrc_ros.bench.reference import reference_loop
+    from srrc_ros.core.config import load_experiment
+    from srrc_ros.core.simulation import monte_carlo_rigs, simulate
+
+    sizes = args.sizes
+    experiment = load_experiment(args.params)
+    short = dataclasses.replace(experiment, duration=sizes['sim_duration'])
+    n = short.num_samples
+    timings = {}
+    for name, function in (('plain_loop', reference_loop), ('simulate_scalar', simulate)):
+        started = time.perf_counter()
+        result = function(short)
+        timings[name] = time.perf_counter() - started
+        if name == 'plain_loop':
+            plain = result
+    scalar = result
+    agree = all(np.array_equal(np.asarray(plain[k]), getattr(scalar, k)) for k in plain)
+    batch = dataclasses.replace(experiment, duration=sizes['mc_duration'])
+    rigs, _ = monte_carlo_rigs(batch.true_rig, sizes['mc_variants'], 0.2)
+    started = time.perf_counter()
+    result = simulate(batch, rigs)
+    mc_seconds = time.perf_counter() - started
+    finite = bool(np.isfinite(result.omega_L[-1]).all())
+    del result
+    plain_rate = n / timings['plain_loop']
+    mc_rate = sizes['mc_variants'] * batch.num_samples / mc_seconds
+    return {
+        'samples': n, 'plain_loop_rate': plain_rate,
+        'simulate_scalar_rate': n / timings['simulate_scalar'],
+        'scalar_vs_plain': timings['plain_loop'] / timings['simulate_scalar'],
+        'plain_equals_simulate': bool(agree),
+        'mc_variants': sizes['mc_variants'], 'mc_samples_per_variant': batch.num_samples,
+        'mc_seconds': mc_seconds, 'mc_variant_sample_rate': mc_rate,
+        'mc_vs_plain': mc_rate / plain_rate, 'mc_finite': finite,
+    }
+
+
+# -- 4. recorder ---------------------------------------------------------------------------------
+
+def bench_recorder(args, work):
+    """Rising publish rates on several topics; counts in the bag and recorder CPU share."""
+    from srrc_ros.bag.reader import Bag
+    from srrc_ros.bench.load import TOPICS
+
+    sizes = args.sizes
+    topics = TOPICS[:sizes['recorder_topics']]
+    steps = []
+    for rate in sizes['recorder_rates']:
+        bag = Path(work) / f'recorder_{rate}'
+        topic_list = '[' + ','.join(f"'{t}'" for t in topics) + ']'
+        recorder = start('srrc_ros.nodes.recorder', '--ros-args', '-r', '__ns:=/recbench',
+                         '-p', f'bag_path:={bag}', '-p', f'topics:={topic_list}')
+        load = start('srrc_ros.bench.load', '--namespace', '/recbench', '--topics',
+                     len(topics), '--rate', rate, '--seconds', sizes['recorder_seconds'])
+        cpu0 = wall0 = None
+        result = None
+        for line in load.stdout:
+            if line.strip() == 'start':
+                cpu0, wall0 = cpu_seconds(recorder.pid), time.monotonic()
+            elif line.startswith('{'):
+                cpu1, wall1 = cpu_seconds(recorder.pid), time.monotonic()
+                result = json.loads(line)
+        load.wait()
+        stop(recorder)
+        if not result or 'sent' not in result:
+            steps.append({'rate_per_topic': rate, 'error': str(result)})
+            continue
+        try:
+            counts = {name: info.count for name, info in Bag(bag).topics.items()}
+        except (OSError, ValueError) as error:
+            counts = {'error': str(error)}
+        lost = {t: n - counts.get(t, 0) for t, n in result['sent'].items()}
+        cpu_share = (cpu1 - cpu0) / (wall1 - wall0) if cpu0 is not None else math.nan
+        steps.append({
+            'rate_per_topic': rate, 'topics': len(topics),
+            'achieved_rate_per_topic': result['rate_per_topic'],
+            'messages_per_s': result['rate_per_topic'] * len(topics),
+            'sent': sum(result['sent'].values()), 'recorded': sum(
+                counts.get(t, 0) for t in result['sent']),
+            'lost': sum(lost.values()), 'recorder_cpu_share': cpu_share,
+        })
+    lossless = [s['messages_per_s'] for s in steps if s.get('lost') == 0]
+    return {'steps': steps, 'max_lossless_messages_per_s': max(lossless) if lossless else 0.0}
+
+
+# -- report --------------------------------------------------------------------------------------
+
+def table(results):
+    """The Markdown table of the results."""
+    lines = ['| benchmark | measured | reference (same run) | ratio | target |',
+             '|---|---|---|---|---|']
+    lockstep = results.get('lockstep')
+    if lockstep:
+        for layout, row in lockstep['layouts'].items():
+            lines.append(f"| lockstep graph, {layout} ({lockstep['executor']}) | "
+                         f"{row['graph_rate']:,.0f} samples/s | echo floor "
+                         f"{row['echo_rate']:,.0f} samples/s | {row['ratio']:.2f} x | >= 0.9 x |")
+    realtime = results.get('realtime')
+    if realtime:
+        ms = 1e3
+        lines.append(f"| real time 1 kHz, {realtime['duration_s']:g} s, recorder on | "
+                     f"misses {realtime['missed']:.0f} / {realtime['samples']:.0f} = "
+                     f"{realtime['miss_ratio']:.3%} | | | <= 0.1 % |")
+        lines.append(f"| latency stamp -> command at drive | p50 "
+                     f"{realtime['latency_p50_s'] * ms:.3f} ms, p99 "
+                     f"{realtime['latency_p99_s_median_window'] * ms:.3f} ms (median 1-s window; "
+                     f"worst {realtime['latency_p99_s_worst_window'] * ms:.3f}), max "
+                     f"{realtime['latency_max_s'] * ms:.2f} ms | | | p99 <= 0.5 ms |")
+        lines.append(f"| period jitter (RMS) | {realtime['period_jitter_s'] * ms:.3f} ms, "
+                     f"longest period {realtime['period_max_s'] * ms:.2f} ms | | | |")
+        bag = realtime.get('bag', {})
+        if 'counts' in bag:
+            lines.append(f"| recorder in the real-time run | joint_states lost: "
+                         f"{bag['joint_states_lost']} of "
+                         f"{bag['drive_samples_published']:.0f} | | | 0 |")
+    core = results.get('core')
+    if core:
+        lines.append(f"| core simulate, scalar | {core['simulate_scalar_rate']:,.0f} samples/s | "
+                     f"plain Python loop {core['plain_loop_rate']:,.0f} samples/s | "
+                     f"{core['scalar_vs_plain']:.2f} x | |")
+        lines.append(f"| core Monte Carlo {core['mc_variants']} x "
+                     f"{core['mc_samples_per_variant']} samples | "
+                     f"{core['mc_variant_sample_rate']:,.0f} variant-samples/s | plain loop | "
+                     f"{core['mc_vs_plain']:.1f} x | >= 50 x |")
+    recorder = results.get('recorder')
+    if recorder:
+        for step in recorder['steps']:
+            if 'error' in step:
+                lines.append(f"| recorder {step['rate_per_topic']}/s per topic | "
+                             f"failed: {step['error']} | | | |")
+                continue
+            lines.append(f"| recorder, {step['topics']} topics x "
+                         f"{step['achieved_rate_per_topic']:,.0f}/s | "
+                         f"{step['messages_per_s']:,.0f} msg/s, lost {step['lost']} of "
+                         f"{step['sent']}, CPU {step['recorder_cpu_share']:.0%} of a core | | | "
+                         f"0 lost at 1 kHz |")
+    return '\n'.join(lines)
+
+
+def main(argv=None):
+    """Console script entry point."""
+    args = parse_args(argv)
+    os.environ.update(child_env())
+    results = {'machine': {'cpus': os.cpu_count(), 'python': platform.python_version(),
+                           'load_average_before': os.getloadavg()},
+               'sizes': args.sizes, 'smoke': args.smoke}
+    started = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix='srrc-bench-') as work:
+        listener = None
+        try:
+            if {'lockstep', 'realtime'} & set(args.only):
+                listener = DiagnosticsListener()
+            for name in BENCHMARKS:
+                if name not in args.only:
+                    continue
+                print(f'srrc-bench: {name} ...', file=sys.stderr, flush=True)
+                try:
+                    if name == 'lockstep':
+                        results[name] = bench_lockstep(args, work, listener)
+                    elif name == 'realtime':
+                        results[name] = bench_realtime(args, work, listener)
+                    elif name == 'core':
+                        results[name] = bench_core(args)
+                    else:
+                        results[name] = bench_recorder(args, work)
+                except RuntimeError as error:
+                    results[name] = {'error': str(error)}
+                    print(f'srrc-bench: {name} failed: {error}', file=sys.stderr)
+        finally:
+            if listener is not None:
+                listener.close()
+    results['machine']['load_average_after'] = os.getloadavg()
+    results['seconds'] = time.monotonic() - started
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2, default=str) + '\n')
+    print(table({k: v for k, v in results.items() if isinstance(v, dict) and 'error' not in v}))
+    print(f'\nwritten to {args.out}')
+    return 1 if any(isinstance(v, dict) and 'error' in v for v in results.values()) else 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,72 @@
+"""Smoke runs of srrc-bench (tiny sizes): each benchmark runs and its output parses.
+
+No test asserts a timing: the machine is shared; the benchmark reports ratios measured in one
+run (issue 8).
+"""
+
+import json
+import math
+
+import pytest
+
+from srrc_ros.bench.reference import reference_loop
+from srrc_ros.core.config import load_experiment
+from srrc_ros.core.simulation import simulate
+from srrc_ros.tools import bench
+
+
+def run_bench(tmp_path, *only):
+    out = tmp_path / 'results.json'
+    code = bench.main(['--smoke', '--out', str(out), '--only', *only])
+    results = json.loads(out.read_text())
+    return code, results
+
+
+def test_plain_reference_loop_equals_core_simulation(repo_root):
+    experiment = load_experiment(repo_root / 'config' / 'table1_slow_rrc.yaml')
+    plain = reference_loop(experiment)
+    core = simulate(experiment)
+    for name, values in plain.items():
+        assert values == getattr(core, name).tolist(), name
+
+
+def test_core_benchmark_smoke(tmp_path, capsys):
+    code, results = run_bench(tmp_path, 'core')
+    assert code == 0
+    core = results['core']
+    assert core['plain_equals_simulate'] and core['mc_finite']
+    for key in ('plain_loop_rate', 'simulate_scalar_rate', 'mc_variant_sample_rate',
+                'mc_vs_plain', 'scalar_vs_plain'):
+        assert math.isfinite(core[key]) and core[key] > 0.0, key
+    assert '| core Monte Carlo' in capsys.readouterr().out
+
+
+@pytest.mark.ros
+def test_lockstep_benchmark_smoke(tmp_path):
+    code, results = run_bench(tmp_path, 'lockstep')
+    assert code == 0, results
+    layouts = results['lockstep']['layouts']
+    assert set(layouts) == {'separate processes', 'one process'}
+    for row in layouts.values():
+        assert row['echo_rate'] > 0.0 and row['graph_rate'] > 0.0
+        assert math.isclose(row['ratio'], row['graph_rate'] / row['echo_rate'], rel_tol=0.5)
+
+
+@pytest.mark.ros
+def test_realtime_benchmark_smoke(tmp_path):
+    code, results = run_bench(tmp_path, 'realtime')
+    assert code == 0, results
+    realtime = results['realtime']
+    assert realtime['exit_code'] == 0 and realtime['samples'] > 0
+    assert 0.0 <= realtime['miss_ratio'] <= 1.0
+    assert realtime['latency_p50_s'] > 0.0
+    assert realtime['bag']['counts'].get('/rig/joint_states', 0) > 0
+
+
+@pytest.mark.ros
+def test_recorder_benchmark_smoke(tmp_path):
+    code, results = run_bench(tmp_path, 'recorder')
+    assert code == 0, results
+    (step,) = results['recorder']['steps']
+    assert step['sent'] > 0 and 0 <= step['lost'] <= step['sent']
+    assert 0.0 <= step['recorder_cpu_share'] < 2.5
