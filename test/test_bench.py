@@ -56,11 +56,13 @@ def test_lockstep_benchmark_smoke(tmp_path):
 def test_realtime_benchmark_smoke(tmp_path):
     code, results = run_bench(tmp_path, 'realtime')
     assert code == 0, results
-    realtime = results['realtime']
-    assert realtime['exit_code'] == 0 and realtime['samples'] > 0
-    assert 0.0 <= realtime['miss_ratio'] <= 1.0
-    assert realtime['latency_p50_s'] > 0.0
-    assert realtime['bag']['counts'].get('/rig/joint_states', 0) > 0
+    layouts = results['realtime']['layouts']
+    assert set(layouts) == {'separate processes', 'one process'}
+    for realtime in layouts.values():
+        assert realtime['exit_code'] == 0 and realtime['samples'] > 0
+        assert 0.0 <= realtime['miss_ratio'] <= 1.0
+        assert realtime['latency_p50_s'] > 0.0
+        assert realtime['bag']['counts'].get('/rig/joint_states', 0) > 0
 
 
 @pytest.mark.ros

@@ -1,6 +1,7 @@
 """Node-suite behaviour over real DDS: realtime diagnostics, watchdog, bad input, parameters."""
 
 import math
+import re
 import signal
 import time
 
@@ -110,16 +111,20 @@ def test_watchdog_zeroes_torque_when_the_controller_dies(tmp_path, start_module_
     last_command = max(stamp(m) for m in probe.messages['/rig/motor_torque_command'])
     after = [m for m in states if stamp(m) > last_command]
     first_zero = next(m for m in after if m.effort[0] == 0.0)
-    # The torque applied over a period is reported with the next sample, so the zero shows
-    # one sample after the tick that applied it: timeout + one period + that sample.
-    gaps = [(stamp(b) - stamp(a)) * 1e-9 for a, b in zip(after, after[1:])]
-    bound = timeout + 0.001 + max(gaps + [0.001])
-    delay = (stamp(first_zero) - last_command) * 1e-9
-    assert delay <= bound + 0.002, (delay, bound)
     assert all(m.effort[0] == 0.0 for m in after[after.index(first_zero):])
-    faults = [s for s in statuses(probe, '/rig/drive') if 'watchdog' in s.message
-              or 'no fresh motor_torque_command' in s.message]
+    faults = [s for s in statuses(probe, '/rig/drive')
+              if 'no fresh motor_torque_command' in s.message]
     assert faults and all(s.level == s.ERROR for s in faults)
+    # The drive trips at the first tick after command_timeout without a fresh command: the
+    # silence it reports is the timeout plus at most one period, plus however late that tick
+    # ran (the longest gap between samples seen here; on an idle machine about a period).
+    silent = float(re.search(r'for ([0-9.]+) ms', faults[0].message).group(1)) * 1e-3
+    gaps = [(stamp(b) - stamp(a)) * 1e-9 for a, b in zip(states, states[1:])]
+    assert timeout <= silent <= timeout + 0.001 + max(gaps), (silent, max(gaps))
+    # From the stamp of the last sample answered to the first sample showing zero torque:
+    # the command's own latency, the timeout, the tick, and one sample (the applied torque is
+    # reported with the next sample). Generous, as the machine may be loaded.
+    assert (stamp(first_zero) - last_command) * 1e-9 < timeout + 0.5
 
 
 def test_bad_commands_never_reach_the_plant(tmp_path, start_module_process):

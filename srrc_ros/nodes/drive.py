@@ -24,6 +24,7 @@ Non-finite, misnamed or stale commands are dropped and counted, never applied.
 import time
 
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock as ClockMessage
 from sensor_msgs.msg import JointState
@@ -71,6 +72,7 @@ DRIVE_PARAMS = [
 ]
 STEADY = ClockType.STEADY_TIME
 SENT_KEPT = 100  # realtime: send times kept for the latency of late commands
+ACK_TIMEOUT_S = 5.0  # end of run: wait this long for readers to acknowledge the tail
 
 
 class DriveNode(LifecycleNode, SrrcNode):
@@ -424,6 +426,10 @@ class DriveNode(LifecycleNode, SrrcNode):
         elapsed = (time.monotonic_ns() - self.start_wall_ns) * 1e-9 if self.started else 0.0
         self.get_logger().info(f'run finished after {self.k} samples '
                                f'({self.k * self.rig.T_s:.3f} s of rig time) in {elapsed:.2f} s')
+        # Reliable readers that fall behind (a recorder, a test probe) get the tail of the run
+        # from the publishers' history; it dies with this process, so wait for their acks.
+        for publisher in (self.state_publisher, self.clock_publisher):
+            publisher.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
         self.finish(code)
 
 

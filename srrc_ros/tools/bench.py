@@ -257,12 +257,24 @@ def bench_lockstep(args, work, listener):
 # -- 2. real time at 1 kHz ----------------------------------------------------------------------
 
 def bench_realtime(args, work, listener):
-    """60 s at 1 kHz with every node and the recorder; drive diagnostics and the bag."""
+    """
+    60 s at 1 kHz with every node and the recorder, in separate processes and in one.
+
+    Returns ``{'layouts': {layout: result}}`` with the drive's diagnostics and the bag counts.
+    """
+    layouts = {'separate processes': [], 'one process': ['--single-process']}
+    return {'layouts': {name: realtime_run(args, work, listener, name.replace(' ', '_'), extra)
+                        for name, extra in layouts.items()}}
+
+
+def realtime_run(args, work, listener, name, extra):
+    """One real-time run of the suite (see bench_realtime)."""
     duration = args.sizes['realtime_duration']
-    params = write_params(args.params, work, 'realtime', mode='realtime', duration=duration)
-    bag = Path(work) / 'realtime_bag'
+    params = write_params(args.params, work, f'realtime_{name}', mode='realtime',
+                          duration=duration)
+    bag = Path(work) / f'realtime_bag_{name}'
     code, windows, wall = run_rig(params, listener, '--mode', 'realtime', '--bag', bag,
-                                  timeout=duration + 120.0)
+                                  *extra, timeout=duration + 120.0)
     full = [w for w in windows if w.get('samples', 0) > 1 and 'latency_p50_s' in w]
     steady = full[1:-1] if len(full) >= 3 else full
     samples = sum(w.get('samples', 0) for w in windows)
@@ -404,22 +416,21 @@ def table(results):
             lines.append(f"| lockstep graph, {layout} ({lockstep['executor']}) | "
                          f"{row['graph_rate']:,.0f} samples/s | echo floor "
                          f"{row['echo_rate']:,.0f} samples/s | {row['ratio']:.2f} x | >= 0.9 x |")
-    realtime = results.get('realtime')
-    if realtime:
+    for layout, realtime in results.get('realtime', {}).get('layouts', {}).items():
         ms = 1e3
-        lines.append(f"| real time 1 kHz, {realtime['duration_s']:g} s, recorder on | "
+        lines.append(f"| real time 1 kHz, {layout}, {realtime['duration_s']:g} s, recorder on | "
                      f"misses {realtime['missed']:.0f} / {realtime['samples']:.0f} = "
                      f"{realtime['miss_ratio']:.3%} | | | <= 0.1 % |")
-        lines.append(f"| latency stamp -> command at drive | p50 "
+        lines.append(f"| latency stamp -> command at drive, {layout} | p50 "
                      f"{realtime['latency_p50_s'] * ms:.3f} ms, p99 "
                      f"{realtime['latency_p99_s_median_window'] * ms:.3f} ms (median 1-s window; "
                      f"worst {realtime['latency_p99_s_worst_window'] * ms:.3f}), max "
                      f"{realtime['latency_max_s'] * ms:.2f} ms | | | p99 <= 0.5 ms |")
-        lines.append(f"| period jitter (RMS) | {realtime['period_jitter_s'] * ms:.3f} ms, "
-                     f"longest period {realtime['period_max_s'] * ms:.2f} ms | | | |")
+        lines.append(f"| period jitter (RMS), {layout} | {realtime['period_jitter_s'] * ms:.3f} "
+                     f"ms, longest period {realtime['period_max_s'] * ms:.2f} ms | | | |")
         bag = realtime.get('bag', {})
         if 'counts' in bag:
-            lines.append(f"| recorder in the real-time run | joint_states lost: "
+            lines.append(f"| recorder in the real-time run, {layout} | joint_states lost: "
                          f"{bag['joint_states_lost']} of "
                          f"{bag['drive_samples_published']:.0f} | | | 0 |")
     core = results.get('core')

@@ -11,7 +11,7 @@ verdict on whether the simulated rig reproduces the paper's qualitative results.
 """
 
 import argparse
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import json
 import math
 from pathlib import Path
@@ -255,8 +255,10 @@ def judge(results, responses, omega_a):
         f'largest |ω_L/T_L| between {1.2 * omega_a:.0f} and {4 * omega_a:.0f} rad/s: fast '
         f'{fast_peak:.3g} at {fast_at:.0f} rad/s vs slow {slow_peak:.3g} at {slow_at:.0f} rad/s'
         f' (reproduced if > 3 dB higher); T_M content above ω_r0: fast/slow = {hf:.2f} '
-        '(reproduced if > 1). The simulation has no sensor noise, so torque ripple can only '
-        "come from the loop's own dynamics here."))
+        '(reproduced if > 1). The Table I rig here is the ideal two-inertia model: no sensor '
+        "noise, gear (the paper's rig has a 1/2 gear), friction or backlash, so high-frequency "
+        "effects can only come from the loop's own dynamics; in the model fast RRC has only a "
+        'shoulder near 220 rad/s (see the |ω_L/T_L| figure).'))
     slow_ref_peak, slow_ref_at = peak(responses[('slow RRC', 'fr_ref')], 0.1 * omega_a,
                                       10 * omega_a)
     load_peaks = {label: peak(responses[(label, 'fr_load')], 0.1 * omega_a, 10 * omega_a)
@@ -275,21 +277,48 @@ def judge(results, responses, omega_a):
         + ', '.join(f'{label} {p:.3g} at {w:.0f} rad/s' for label, (p, w) in load_peaks.items())
         + ').'))
     fig7 = {r0: results[f'fig7_r0_{r0}']['metrics'] for r0 in FIG7_R0}
-    works = all(abs(v['steady_state_error']) < 0.02 and v['residual_omega_L'] < 0.05
-                and math.isfinite(v.get('recovery_time_s', math.nan)) for v in fig7.values())
+    def works(v):
+        return (abs(v['steady_state_error']) < 0.02 and v['residual_omega_L'] < 0.05
+                and v.get('residual_after_load', math.inf) < 0.05
+                and math.isfinite(v.get('recovery_time_s', math.nan)))
+
+    failing = [r0 for r0, v in fig7.items() if not works(v)]
+    why = ''.join(f' R0 = {r0} fails; the same run in the core simulation with one '
+                  f'non-ideality removed at a time gives residual vibration after the load '
+                  f'step of ' + ', '.join(f'{k} {v:.3g}' for k, v in
+                                          sensitivity(results[f'fig7_r0_{r0}']).items()) + '.'
+                  for r0 in failing)
     claims.append((
         'With K = 5 the design works across R0 = 0.2, 1 and 5 (Fig. 7), despite 10-20 % '
         'parameter errors, backlash and the torque limiter.',
-        works,
-        '; '.join(f"R0 = {r0}: overshoot {v['overshoot_pct']:.1f} %, residual vibration "
-                  f"{v['residual_omega_L']:.3g}, steady-state error "
+        not failing,
+        '; '.join(f"R0 = {r0}: overshoot {v['overshoot_pct']:.1f} %, residual vibration after "
+                  f"the command step {v['residual_omega_L']:.3g} and after the load step "
+                  f"{v.get('residual_after_load', math.nan):.3g}, steady-state error "
                   f"{v['steady_state_error']:.3g}, load-step dip {v.get('dip', math.nan):.3g}, "
                   f"recovered in {v.get('recovery_time_s', math.nan):.2f} s"
                   for r0, v in fig7.items())
-        + ' (works = settles within 2 % of the step, residual vibration below 5 % of it, and '
-        'recovers from the load step; the overshoot is reported, not judged, as the paper '
-        'gives no number for it).'))
+        + ' (works = settles within 2 % of the step, residual vibration after both steps below '
+        '5 % of the step, and recovers from the load step; the overshoot is reported, not '
+        'judged, as the paper gives no number for it).' + why))
     return claims
+
+
+def sensitivity(run):
+    """Residual vibration after the load step with each non-ideality of the run removed."""
+    experiment = run['experiment']
+    variants = {
+        'as run': experiment,
+        'without plant errors': replace(experiment, plant_error={}),
+        'without backlash': replace(experiment, rig=replace(experiment.rig, backlash=0.0)),
+        'without limiter': replace(experiment, rig=replace(experiment.rig, T_M_max=math.inf)),
+    }
+    out = {}
+    for label, variant in variants.items():
+        result = simulate(variant)
+        out[label] = step_metrics(variant, result.t, result.omega_ref, result.omega_L,
+                                  result.T_M, result.shaft_torque)['residual_after_load']
+    return out
 
 
 def format_number(value):
