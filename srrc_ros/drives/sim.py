@@ -30,6 +30,7 @@ class SimDrive(DriveBackend):
         except ConfigError as error:
             raise ConfigError(f'sim backend: {error}') from None
         self.plant = TwoInertiaPlant(self.true_rig)
+        self.fixed_status = BackendStatus(values={k: str(v) for k, v in self.options.items()})
         self.applied = (0.0, 0.0)
         self.held = (0.0, 0.0)
         self.sample_index = 0
@@ -59,5 +60,5 @@ class SimDrive(DriveBackend):
         self.held = (0.0, 0.0)
 
     def status(self):
-        """Report the true plant's parameter errors."""
-        return BackendStatus(values={k: str(v) for k, v in self.options.items()})
+        """Report the true plant's parameter errors (built once: called every sample)."""
+        return self.fixed_status

@@ -428,7 +428,8 @@ class DriveNode(LifecycleNode, SrrcNode):
                                f'({self.k * self.rig.T_s:.3f} s of rig time) in {elapsed:.2f} s')
         # Reliable readers that fall behind (a recorder, a test probe) get the tail of the run
         # from the publishers' history; it dies with this process, so wait for their acks.
-        for publisher in (self.state_publisher, self.clock_publisher):
+        for publisher in (self.state_publisher, self.clock_publisher,
+                          self.diagnostics.publisher):
             publisher.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
         self.finish(code)
 

@@ -277,9 +277,11 @@ def realtime_run(args, work, listener, name, extra):
                                   *extra, timeout=duration + 120.0)
     full = [w for w in windows if w.get('samples', 0) > 1 and 'latency_p50_s' in w]
     steady = full[1:-1] if len(full) >= 3 else full
-    samples = sum(w.get('samples', 0) for w in windows)
     missed = max([w.get('total missed', 0.0) for w in windows] or [0.0])
     published = max([w.get('samples published', 0.0) for w in windows] or [0.0])
+    # The drive's own run totals (its last report) beat a sum over windows, of which a
+    # listener may miss some while the machine is saturated.
+    samples = published or sum(w.get('samples', 0) for w in windows)
     result = {
         'exit_code': code, 'duration_s': duration, 'windows': len(windows), 'samples': samples,
         'missed': missed, 'miss_ratio': missed / samples if samples else math.nan,
