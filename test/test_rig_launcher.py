@@ -1,0 +1,42 @@
+"""srrc-rig: exit status when the configuration or a node fails; single-process mode."""
+
+import helpers
+import pytest
+import yaml
+
+pytestmark = pytest.mark.ros
+TABLE1 = helpers.REPO_ROOT / 'config' / 'table1_slow_rrc.yaml'
+
+
+def params(tmp_path, edit):
+    """The Table I file edited by ``edit(document)``."""
+    document = yaml.safe_load(TABLE1.read_text())
+    edit(document)
+    path = tmp_path / 'params.yaml'
+    path.write_text(yaml.safe_dump(document))
+    return path
+
+
+def test_invalid_file_exits_2_naming_the_value(tmp_path, run_module):
+    path = params(tmp_path, lambda d: d['/**']['ros__parameters']['rig'].update(K_s=0.0))
+    result = run_module('srrc_ros.tools.rig', '--params', path, timeout=60)
+    assert result.returncode == 2
+    assert 'K_s must be > 0, got 0.0' in result.stdout
+
+
+def test_a_failing_node_fails_the_run(tmp_path, run_module):
+    path = params(tmp_path, lambda d: d['/**/speed_controller']['ros__parameters'].update(
+        reference_source='joystick'))
+    result = run_module('srrc_ros.tools.rig', '--params', path, '--duration', '0.2',
+                        timeout=120)
+    assert result.returncode == 1, result.stdout
+    assert 'speed_controller failed' in result.stdout
+    assert "reference_source must be 'profile' or 'topic', got 'joystick'" in result.stdout
+
+
+def test_single_process_run_finishes(tmp_path, run_module):
+    path = params(tmp_path, lambda d: None)
+    result = run_module('srrc_ros.tools.rig', '--params', path, '--duration', '0.2',
+                        '--single-process', timeout=120)
+    assert result.returncode == 0, result.stdout
+    assert 'run finished after 201 samples' in result.stdout
