@@ -98,35 +98,31 @@ def plot_fig5(path):
     Normalized units (J_M0 + J_L = 1, K_s = 1), logarithmic axes; the T_q of eq. 15 puts the
     peak at omega_0, so this is the height of the resonance peak of the design.
     """
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7, 5))
-    for R0 in FIGURE_R0:
-        omega_a = _normalized(R0)
-        peak = [fixed_point_peak(omega_a, K * R0, R0) for K in FIGURE_K]
-        ax.loglog(FIGURE_K, peak, label=f'R0 = {R0:g}')
-    ax.axvspan(5.0, 10.0, color='0.9', label='K = 5 ~ 10 (III.C)')
-    ax.set_xlabel('K = R/R0')
-    ax.set_ylabel("|omega_L/T_M'(j omega_0)|  (normalized, eq. 14)")
-    ax.set_title('Fig. 5: peak amplitude at omega_0 vs K')
-    ax.grid(True, which='both', alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return plot_versus_K(
+        path, lambda R0: [fixed_point_peak(_normalized(R0), K * R0, R0) for K in FIGURE_K],
+        "|omega_L/T_M'(j omega_0)|  (normalized, eq. 14)",
+        'Fig. 5: peak amplitude at omega_0 vs K', log_y=True)
 
 
 def plot_fig6(path):
     """Write the paper's Fig. 6: optimal observer speed omega_q/omega_a (eq. 15) vs K."""
+    return plot_versus_K(
+        path, lambda R0: [1.0 / optimal_observer_time_constant(1.0, K * R0, R0)
+                          for K in FIGURE_K],
+        'omega_q / omega_a  (eq. 15)',
+        'Fig. 6: optimal estimation speed of the disturbance observer', log_y=False)
+
+
+def plot_versus_K(path, curve, ylabel, title, log_y):
+    """One curve ``curve(R0)`` over FIGURE_K per R0, with the paper's K = 5 ~ 10 band."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 5))
     for R0 in FIGURE_R0:
-        ratio = [1.0 / optimal_observer_time_constant(1.0, K * R0, R0) for K in FIGURE_K]
-        ax.semilogx(FIGURE_K, ratio, label=f'R0 = {R0:g}')
+        (ax.loglog if log_y else ax.semilogx)(FIGURE_K, curve(R0), label=f'R0 = {R0:g}')
     ax.axvspan(5.0, 10.0, color='0.9', label='K = 5 ~ 10 (III.C)')
     ax.set_xlabel('K = R/R0')
-    ax.set_ylabel('omega_q / omega_a  (eq. 15)')
-    ax.set_title('Fig. 6: optimal estimation speed of the disturbance observer')
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
     ax.grid(True, which='both', alpha=0.3)
     ax.legend()
     fig.tight_layout()
