@@ -123,3 +123,19 @@ def run_module(module, *args, timeout=120.0, env=None, cwd=None, check=False):
         raise AssertionError(
             f'{module} exited with {result.returncode}; output:\n{out}')
     return result
+
+
+def rosbags_deserialize(anyreader, raw, msgtype):
+    """Decode with rosbags, tolerating the rmw_fastrtps trailing-padding quirk.
+
+    rmw_fastrtps sends JointStates with empty arrays with 8 trailing bytes, which rosbags'
+    strict ``deserialize_cdr`` rejects; ``deserialize_cdr_le`` decodes the message and returns
+    where it ended. Returns ``(message, excess bytes)`` so a test can bound the excess.
+    """
+    try:
+        return anyreader.deserialize(raw, msgtype), 0
+    except Exception:  # noqa: B902 - AnyReaderError on the length check only
+        store = anyreader.typestore
+        msgdef = store.get_msgdef(msgtype)
+        msg, pos = msgdef.deserialize_cdr_le(raw[4:], 0, msgdef.cls, store)
+        return msg, len(raw) - 4 - pos

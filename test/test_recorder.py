@@ -21,21 +21,6 @@ RATE_HZ = 1000
 DURATION_S = 3.0
 
 
-def rosbags_deserialize(anyreader, raw, msgtype):
-    """Deserialize with rosbags; tolerate only trailing bytes past the message (see below).
-
-    rmw_fastrtps (Jazzy wheels) sends JointStates with empty arrays with 8 trailing bytes
-    (its serialized-size estimate counts alignment padding of empty double sequences), and
-    rosbags' ``deserialize_cdr`` rejects more than 3 spare bytes. The message itself is
-    decoded by rosbags' own deserializer; the excess is returned so the test can bound it.
-    """
-    try:
-        return anyreader.deserialize(raw, msgtype), 0
-    except Exception:  # noqa: B902 - AnyReaderError on the length check only
-        store = anyreader.typestore
-        msgdef = store.get_msgdef(msgtype)
-        msg, pos = msgdef.deserialize_cdr_le(raw[4:], 0, msgdef.cls, store)
-        return msg, len(raw) - 4 - pos
 
 
 def run_recording(tmp_path, start_module_process, run_module, duration=DURATION_S):
@@ -76,7 +61,7 @@ def test_record_and_read_back(tmp_path, start_module_process, run_module):
             assert conns[topic].msgtype == 'sensor_msgs/msg/JointState'
             assert conns[topic].digest == schemas.type_hash('sensor_msgs/msg/JointState')
         for conn, _, raw in anyreader.messages():
-            msg, excess = rosbags_deserialize(anyreader, raw, conn.msgtype)
+            msg, excess = helpers.rosbags_deserialize(anyreader, raw, conn.msgtype)
             assert excess in (0, 8)
             if conn.topic in counts:
                 seen.setdefault(conn.topic, []).append(int(msg.header.frame_id))
@@ -143,7 +128,7 @@ def test_sigkill_leaves_readable_chunks(tmp_path, start_module_process, run_modu
     assert fixed.param('rig.K_s') == 39.21
     with AnyReader([Path(out)]) as anyreader:
         for conn, _, raw in anyreader.messages():
-            rosbags_deserialize(anyreader, raw, conn.msgtype)
+            helpers.rosbags_deserialize(anyreader, raw, conn.msgtype)
         total = sum(c.msgcount for c in anyreader.connections)
     assert total == sum(t.count for t in broken.topics.values()) > 0
     for topic in TOPICS:

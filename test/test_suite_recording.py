@@ -49,20 +49,6 @@ def stamp_of(msg):
     return stamp.sec * 10**9 + getattr(stamp, 'nanosec', getattr(stamp, 'nsec', None))
 
 
-def rosbags_deserialize(anyreader, raw, msgtype):
-    """Decode with rosbags' own decoder, tolerating the rmw_fastrtps trailing-padding quirk.
-
-    See ``srrc_ros.bag.reader``: JointStates with empty arrays carry 8 trailing bytes, which
-    rosbags' strict ``deserialize_cdr`` rejects; ``deserialize_cdr_le`` decodes the message and
-    returns where it ended, so the excess can be bounded.
-    """
-    try:
-        return anyreader.deserialize(raw, msgtype), 0
-    except Exception:  # noqa: B902 - AnyReaderError on the length check only
-        store = anyreader.typestore
-        msgdef = store.get_msgdef(msgtype)
-        msg, pos = msgdef.deserialize_cdr_le(raw[4:], 0, msgdef.cls, store)
-        return msg, len(raw) - 4 - pos
 
 
 @pytest.fixture(scope='module')
@@ -84,7 +70,7 @@ def test_suite_bag_read_back_by_two_readers(short_bag):
     by_rosbags = {}
     with AnyReader([bag]) as anyreader:
         for conn, _, raw in anyreader.messages():
-            msg, excess = rosbags_deserialize(anyreader, raw, conn.msgtype)
+            msg, excess = helpers.rosbags_deserialize(anyreader, raw, conn.msgtype)
             assert excess in (0, 8), conn.topic
             if conn.topic in SAMPLE_TOPICS:
                 by_rosbags.setdefault(conn.topic, []).append(stamp_of(msg))

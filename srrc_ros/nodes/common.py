@@ -342,6 +342,7 @@ class LoopDiagnostics:
         self.limits = current(node, DIAGNOSTIC_PARAMS, 'diagnostics.')
         self.faults = {}
         self.values = {}
+        self.backend_values = {}  # the drive backend's latest status, merged on publish
         self.totals = {}
         self.reset_window()
         node.create_timer(self.limits['period'], self.publish,
@@ -382,7 +383,7 @@ class LoopDiagnostics:
         status = DiagnosticStatus(name=f'{self.node.get_fully_qualified_name()}: loop',
                                   hardware_id=self.node.get_name())
         level, problems = OK, []
-        values = dict(self.values)
+        values = {**self.backend_values, **self.values}
         values['samples'] = self.samples
         if self.periods:
             periods = sorted(self.periods)

@@ -403,7 +403,7 @@ class DriveNode(LifecycleNode, SrrcNode):
     def check_backend(self):
         """Report the backend's status; a new fault makes the drives safe. True while faulted."""
         status = self.backend.status()
-        self.diagnostics.values.update(status.values)
+        self.diagnostics.backend_values = status.values  # read when the report goes out
         if status.faults and self.latched_fault is None:
             self.latched_fault = '; '.join(f'{f.axis}: {f.message} (code {f.code})'
                                            for f in status.faults)
