@@ -48,8 +48,12 @@ def test_lockstep_benchmark_smoke(tmp_path):
     layouts = results['lockstep']['layouts']
     assert set(layouts) == {'separate processes', 'one process'}
     for row in layouts.values():
-        assert row['echo_rate'] > 0.0 and row['graph_rate'] > 0.0
-        assert math.isclose(row['ratio'], row['graph_rate'] / row['echo_rate'], rel_tol=0.5)
+        for name in ('echo typed', 'echo raw', *bench.LOOPS):
+            assert row[f'{name} rate'] > 0.0, name
+        for name in bench.LOOPS:
+            for wire in ('typed', 'raw'):
+                assert math.isclose(row[f'{name} / echo {wire}'],
+                                    row[f'{name} rate'] / row[f'echo {wire} rate'], rel_tol=1e-9)
 
 
 @pytest.mark.ros
@@ -63,6 +67,9 @@ def test_realtime_benchmark_smoke(tmp_path):
         assert 0.0 <= realtime['miss_ratio'] <= 1.0
         assert realtime['latency_p50_s'] > 0.0
         assert realtime['bag']['counts'].get('/rig/joint_states', 0) > 0
+        echo = realtime['echo']
+        assert echo['samples'] > 0 and 0.0 <= echo['miss_ratio'] <= 1.0
+        assert 0.0 < echo['latency_p50_s'] <= echo['latency_p99_s'] <= echo['latency_max_s']
 
 
 @pytest.mark.ros

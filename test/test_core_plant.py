@@ -182,3 +182,19 @@ def test_batched_plant_equals_scalar_plants():
         assert_array_equal(getattr(batch, name), [getattr(p, name) for p in singles])
     with pytest.raises(ValueError, match='T_s'):
         TwoInertiaPlant([RigParams(**TABLE1), RigParams(**TABLE1, T_s=2e-3)])
+
+
+def test_linear_batch_period_map_equals_the_sub_steps():
+    rigs = [RigParams(**dict(TABLE1, K_s=TABLE1['K_s'] * f), C_s=0.02 * f, B_M=0.01, B_L=0.003)
+            for f in (0.7, 1.0, 1.6)]
+    fast, general = TwoInertiaPlant(rigs), TwoInertiaPlant(rigs)
+    assert fast.period_map is not None and fast.period_map.shape == (4, 6, 3)
+    general.period_map = None  # force the general sub-step loop
+    rng = np.random.default_rng(2)
+    for _ in range(2000):
+        T_M = rng.normal(size=3)
+        fast.step(T_M, 0.3)
+        general.step(T_M, 0.3)
+    for name in ('theta_M', 'theta_L', 'omega_M', 'omega_L'):
+        assert_allclose(getattr(fast, name), getattr(general, name), rtol=1e-10)
+    assert not np.array_equal(fast.theta_L, TwoInertiaPlant(rigs).theta_L)  # it moved

@@ -110,24 +110,35 @@ def test_msequence_disturbance_response_and_computation_delay():
     assert run.T_M_applied[0] == 0.0
 
 
+def assert_runs_agree(run, reference, exact):
+    """Every series of two runs: bit for bit, or to rounding (the linear batch's period map)."""
+    for field in dataclasses.fields(run):
+        got, want = getattr(run, field.name), getattr(reference, field.name)
+        if exact:
+            assert_array_equal(got, want, err_msg=field.name)
+        else:
+            assert_allclose(got, want, rtol=1e-9, atol=1e-9 * np.abs(want).max(),
+                            err_msg=field.name)
+
+
 def test_batched_simulation_equals_scalar_runs():
     experiment = dataclasses.replace(load_experiment(TABLE1_FILE), duration=0.55)
-    rigs, _ = monte_carlo_rigs(experiment.rig, 2, 0.2, seed=4)
-    rigs[0] = dataclasses.replace(rigs[0], backlash=0.002, F_M=0.05)  # nonlinear too
-    batch = simulate(experiment, plant_rigs=rigs)
+    rigs, _ = monte_carlo_rigs(experiment.rig, 3, 0.2, seed=4)
+    # A batch with a nonlinear variant runs the general sub-steps: bit-identical per variant.
+    nonlinear = [dataclasses.replace(rigs[0], backlash=0.002, F_M=0.05),
+                 dataclasses.replace(rigs[1], F_L=0.02)]
+    batch = simulate(experiment, plant_rigs=nonlinear)
     assert batch.omega_L.shape == (experiment.num_samples, 2)
+    for i, rig in enumerate(nonlinear):
+        assert_runs_agree(batch.variant(i), simulate(experiment, plant_rigs=[rig]).variant(0),
+                          exact=True)
+    # A linear batch steps with the period map: the scalar runs to rounding.
+    linear = simulate(experiment, plant_rigs=rigs)
+    assert linear.omega_L.shape == (experiment.num_samples, 3)
     for i, rig in enumerate(rigs):
-        single = simulate(dataclasses.replace(experiment, rig=experiment.rig), plant_rigs=[rig])
-        one = batch.variant(i)
-        for field in dataclasses.fields(one):
-            assert_array_equal(getattr(one, field.name), getattr(single.variant(0), field.name),
-                               err_msg=field.name)
-    # The scalar form (no plant_rigs) runs the nominal-times-error rig.
-    scalar = simulate(experiment)
-    nominal = simulate(experiment, plant_rigs=[experiment.true_rig])
-    assert scalar.omega_L.shape == (experiment.num_samples,)
-    assert_array_equal(scalar.omega_L, nominal.omega_L[:, 0])
-    assert_array_equal(scalar.T_M, nominal.T_M[:, 0])
+        scalar = simulate(experiment, plant_rigs=rig)  # one RigParams: the scalar plant
+        assert scalar.omega_L.shape == (experiment.num_samples,)
+        assert_runs_agree(linear.variant(i), scalar, exact=False)
 
 
 def test_monte_carlo_factors():

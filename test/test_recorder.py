@@ -42,8 +42,16 @@ def publisher_counts(publisher):
     return json.loads(line)['counts']
 
 
+def thread_niceness(pid):
+    """Nice value of every thread of a process, from /proc/<pid>/task/*/stat."""
+    tasks = Path(f'/proc/{pid}/task')
+    return {int((task / 'stat').read_text().rsplit(')', 1)[1].split()[16])
+            for task in tasks.iterdir()}
+
+
 def test_record_and_read_back(tmp_path, start_module_process, run_module):
     bag, rec, publisher = run_recording(tmp_path, start_module_process, run_module)
+    assert thread_niceness(rec.pid) == {10}  # DDS's threads too: the loop goes first
     counts = publisher_counts(publisher)
     time.sleep(0.5)
     rec.send_signal(signal.SIGTERM)

@@ -40,3 +40,17 @@ def test_single_process_run_finishes(tmp_path, run_module):
                         '--single-process', timeout=120)
     assert result.returncode == 0, result.stdout
     assert 'run finished after 201 samples' in result.stdout
+
+
+def test_single_process_run_records_every_sample_in_a_separate_recorder(tmp_path, run_module):
+    from srrc_ros.bag.reader import Bag
+    path = params(tmp_path, lambda d: None)
+    bag = tmp_path / 'bag'
+    result = run_module('srrc_ros.tools.rig', '--params', path, '--duration', '0.2',
+                        '--single-process', '--bag', bag, timeout=120)
+    assert result.returncode == 0, result.stdout
+    assert '[recorder]' in result.stdout  # its own process, relayed by the launcher
+    recorded = Bag(bag)
+    for topic in ('joint_states', 'torque_reference', 'motor_torque_command',
+                  'load_torque_command'):
+        assert recorded.topics[f'/rig/{topic}'].count == 201, topic

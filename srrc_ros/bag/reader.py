@@ -6,22 +6,22 @@ message packages; ``decoder='rclpy'`` uses ``rclpy.serialization.deserialize_mes
 installed message class (needs no running ROS graph nor ``rclpy.init``; measured here at about
 the same speed, ~0.1 ms per JointState, as most of the time goes into building Python message
 objects); ``'auto'`` (default) takes rclpy when the class imports, else mcap_ros2, and
-``Bag.joint_states`` then decodes JointState with its own little-endian CDR parser
-(``parse_joint_state``, 2-4x faster), falling back to those decoders for anything it does
-not handle. Records are read sequentially with ``mcap.stream_reader``, which also makes a
+``Bag.joint_states`` then decodes JointState with ``srrc_ros.wire.decode`` (the nodes' own
+CDR decoder, several times faster), falling back to those decoders for anything it does not
+handle. Records are read sequentially with ``mcap.stream_reader``, which also makes a
 file cut off by SIGKILL (no summary, no footer) readable up to its last complete chunk;
 ``recover()`` rewrites such a file into a valid bag.
 
 Node parameters are stored by the recorder as metadata records ``params:<node>`` whose values
 are JSON; ``Bag.params`` holds them decoded and ``Bag.param()`` finds a name on any node.
 
-Known rmw_fastrtps padding quirk: a JointState with empty arrays (the suite's command topics
-fill only ``effort``) is sent by rmw_fastrtps_cpp (Jazzy) with 8 trailing bytes after the
-message, because its serialized-size estimate counts alignment padding of the empty double
-sequences. The recorder stores the bytes as received, so bags carry them. rclpy and
-``mcap_ros2`` ignore trailing bytes; ``rosbags``' strict ``deserialize_cdr`` (what
-``AnyReader.deserialize`` calls) rejects more than 3 spare bytes. With rosbags, decode such
-messages with the message definition's ``deserialize_cdr_le(raw[4:], 0, msgdef.cls,
+Known rmw_fastrtps padding quirk: a JointState with empty arrays published through rclpy's
+message objects (the suite's own nodes send exact bytes) is sent by rmw_fastrtps_cpp (Jazzy)
+with 8 trailing bytes after the message, because its serialized-size estimate counts alignment
+padding of the empty double sequences. The recorder stores the bytes as received, so bags carry
+them. rclpy and ``mcap_ros2`` ignore trailing bytes; ``rosbags``' strict ``deserialize_cdr``
+(what ``AnyReader.deserialize`` calls) rejects more than 3 spare bytes. With rosbags, decode
+such messages with the message definition's ``deserialize_cdr_le(raw[4:], 0, msgdef.cls,
 typestore)`` (skipping the 4-byte CDR header), which returns the message and the end position
 and lets the caller bound the excess (see ``test/test_recorder.py``).
 """
@@ -29,7 +29,6 @@ and lets the caller bound the excess (see ``test/test_recorder.py``).
 import dataclasses
 import json
 import os
-import struct
 
 from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
@@ -37,9 +36,11 @@ from mcap.stream_reader import breakup_chunk, StreamReader
 import numpy as np
 import yaml
 
+from srrc_ros import wire
+from srrc_ros.wire import FIELDS, JointSample, NS_PER_S
+
 PARAMS_PREFIX = 'params:'
 JOINT_STATE = 'sensor_msgs/msg/JointState'
-CDR_LE = b'\x00\x01'
 
 
 @dataclasses.dataclass
@@ -65,69 +66,12 @@ class RawMessage:
     sequence: int = 0
 
 
-@dataclasses.dataclass
-class _Stamp:
-    sec: int
-    nanosec: int
-
-
-@dataclasses.dataclass
-class _Header:
-    stamp: _Stamp
-    frame_id: str
-
-
-@dataclasses.dataclass
-class _JointState:
-    header: _Header
-    name: list
-    position: np.ndarray
-    velocity: np.ndarray
-    effort: np.ndarray
-
-
-def parse_joint_state(data):
-    """Decode a little-endian CDR ``sensor_msgs/msg/JointState`` (fast path for analysis).
-
-    Measured 2-4x faster than rclpy's deserialization into message objects. Returns an object
-    with the message's attributes (``header.stamp.sec``, ``name``, ``position`` ...); raises
-    ValueError (or struct.error) for anything else, e.g. big-endian CDR, so the caller can fall
-    back to the full decoders. Trailing bytes (the rmw_fastrtps padding quirk above) are ignored.
-    """
-    if data[:2] != CDR_LE:
-        raise ValueError('not little-endian plain CDR')
-    body = memoryview(data)[4:]
-    sec, nanosec, size = struct.unpack_from('<iII', body, 0)
-    pos = 12
-    frame_id = bytes(body[pos:pos + size - 1]).decode() if size else ''
-    pos += size
-
-    def align(pos, n):
-        return pos + (-pos) % n
-
-    pos = align(pos, 4)
-    (count,) = struct.unpack_from('<I', body, pos)
-    pos += 4
-    names = []
-    for _ in range(count):
-        pos = align(pos, 4)
-        (size,) = struct.unpack_from('<I', body, pos)
-        names.append(bytes(body[pos + 4:pos + 3 + size]).decode() if size else '')
-        pos += 4 + size
-    arrays = []
-    for _ in range(3):
-        pos = align(pos, 4)
-        (count,) = struct.unpack_from('<I', body, pos)
-        pos += 4
-        if count:
-            pos = align(pos, 8)
-            if pos + 8 * count > len(body):
-                raise ValueError('truncated JointState')
-            arrays.append(np.frombuffer(body, '<f8', count, pos))
-            pos += 8 * count
-        else:
-            arrays.append(np.empty(0))
-    return _JointState(_Header(_Stamp(sec, nanosec), frame_id), names, *arrays)
+def as_joint_sample(msg):
+    """A JointState message object (from rclpy or mcap_ros2) as a ``wire.JointSample``."""
+    stamp = msg.header.stamp
+    return JointSample(stamp.sec * NS_PER_S + stamp.nanosec, msg.header.frame_id,
+                       tuple(msg.name), tuple(msg.position), tuple(msg.velocity),
+                       tuple(msg.effort))
 
 
 def find_mcap(path):
@@ -328,28 +272,28 @@ class Bag:
             return {}
         if self.topics[topic].type == JOINT_STATE and self.decoder_kind == 'auto':
             try:
-                msgs = [(m.log_time_ns, m.publish_time_ns, parse_joint_state(m.data))
-                        for m in self._messages if m.topic == topic]
-            except (ValueError, struct.error, UnicodeDecodeError):
-                msgs = self.messages(topic)
+                samples = [(m.log_time_ns, wire.decode(m.data))
+                           for m in self._messages if m.topic == topic]
+            except (ValueError, UnicodeDecodeError):
+                samples = None
         else:
-            msgs = self.messages(topic)
-        n = len(msgs)
-        names = list(msgs[0][2].name) if n else []
+            samples = None
+        if samples is None:
+            samples = [(log_ns, as_joint_sample(msg)) for log_ns, _, msg in self.messages(topic)]
+        n = len(samples)
+        names = list(samples[0][1].name) if n else []
         width = max([len(names)] + [max(len(m.position), len(m.velocity), len(m.effort))
-                                    for _, _, m in msgs])
-        out = {'stamp': np.empty(n), 'stamp_ns': np.empty(n, dtype=np.int64),
-               'log_time': np.empty(n), 'name': names, 'frame_id': []}
-        for field in ('position', 'velocity', 'effort'):
+                                    for _, m in samples])
+        out = {'stamp_ns': np.array([m.stamp_ns for _, m in samples], dtype=np.int64),
+               'log_time': np.array([log_ns for log_ns, _ in samples], dtype=float) * 1e-9,
+               'name': names, 'frame_id': [m.frame_id for _, m in samples]}
+        out['stamp'] = out['stamp_ns'] * 1e-9
+        for field in FIELDS:
             out[field] = np.full((n, width), np.nan)
-        for i, (log_ns, _, msg) in enumerate(msgs):
-            out['stamp'][i] = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-            out['stamp_ns'][i] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-            out['log_time'][i] = log_ns * 1e-9
-            out['frame_id'].append(msg.header.frame_id)
-            for field in ('position', 'velocity', 'effort'):
+        for i, (_, msg) in enumerate(samples):
+            for field in FIELDS:
                 values = getattr(msg, field)
-                if len(values):
+                if values:
                     out[field][i, :len(values)] = values
         return out
 

@@ -3,15 +3,24 @@ The rclpy floor: a bare three-hop echo of the lockstep graph's JointState messag
 
 ``source`` publishes sample k as a two-joint JointState (position, velocity, effort, like the
 drive); ``relay1`` answers it with a one-joint JointState stamped k (like speed_controller),
-``relay2`` answers that (like disturbance_observer), and the source publishes sample k+1 when
-the answer arrives. Nothing else is computed: messages are preallocated and only their stamp
-and values change, so the rate is what rclpy, the executor and Fast DDS allow.
+``relay2`` answers that (like disturbance_observer), and the source receives the answer.
+Nothing else is computed, so the rate is what rclpy, the executor and Fast DDS allow.
+
+``--wire typed`` (default) uses rclpy's message objects, as a plain rclpy node does;
+``--wire raw`` sends and takes CDR bytes through ``srrc_ros.wire`` like the suite's nodes.
+
+Two ways to drive it:
+
+* lockstep (default): sample k+1 goes out when the answer to sample k arrives; the source
+  prints ``{"samples", "seconds", "rate"}`` after ``--samples`` timed samples (after
+  ``--warmup`` untimed ones).
+* ``--rate HZ --seconds S``: samples go out on a wall-clock timer like the real-time drive;
+  the source prints the round-trip latency percentiles and the share of samples whose answer
+  had not arrived by the next tick (the drive's deadline miss).
 
 Run as ``python -m srrc_ros.bench.echo --role relay1|relay2|source`` (one process per role)
-or ``--role all`` (three nodes in one process on one executor). The source prints one JSON
-line ``{"samples": n, "seconds": s, "rate": n/s}`` after ``--samples`` timed samples (after
-``--warmup`` untimed ones). Executor: ``srrc_ros.nodes.common.make_executor`` (the same choice
-as the nodes: EventsExecutor unless SRRC_EXECUTOR=single).
+or ``--role all`` (three nodes in one process on one executor). Executor:
+``srrc_ros.nodes.common.make_executor`` (EventsExecutor unless SRRC_EXECUTOR=single).
 """
 
 import argparse
@@ -22,7 +31,11 @@ import time
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from srrc_ros.wire import FIELDS, JointStateLayout
+
 TOPICS = ('echo/joint_states', 'echo/torque_reference', 'echo/motor_torque_command')
+SAMPLE = JointStateLayout(('motor', 'load'), FIELDS)
+ANSWER = JointStateLayout(('motor',), ('effort',))
 
 
 def qos():
@@ -31,51 +44,78 @@ def qos():
     return CONTROL_QOS
 
 
-def one_joint(name, field):
-    """A preallocated one-joint JointState with a zero value in ``field``."""
-    msg = JointState()
-    msg.name = [name]
-    setattr(msg, field, [0.0])
-    return msg
+class Wire:
+    """Typed or raw messages: ``send(publisher, stamp, value)`` and ``read(msg)``."""
+
+    def __init__(self, kind, layout):
+        self.raw = kind == 'raw'
+        self.layout = layout
+        self.msg = JointState()
+        self.msg.name = list(layout.names)
+        for field in layout.fields:
+            setattr(self.msg, field, [0.0] * len(layout.names))
+
+    def send(self, publisher, stamp, value):
+        """Publish ``value`` in the first joint's first field, stamped ``stamp`` [ns]."""
+        if self.raw:
+            joints = len(self.layout.names)
+            values = [value if joints == 1 else (value,) + (0.0,) * (joints - 1)]
+            values += [0.0 if joints == 1 else (0.0,) * joints] * (len(self.layout.fields) - 1)
+            publisher.publish(self.layout.encode(stamp, *values))
+            return
+        self.msg.header.stamp.sec, self.msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        getattr(self.msg, self.layout.fields[0])[0] = value
+        publisher.publish(self.msg)
+
+    def read(self, msg):
+        """``(stamp [ns], first value)`` of a received message."""
+        if self.raw:
+            sample = self.layout.decode(msg)
+            return sample.stamp_ns, getattr(sample, self.layout.fields[0])[0]
+        stamp = msg.header.stamp
+        return (stamp.sec * 1_000_000_000 + stamp.nanosec,
+                getattr(msg, self.layout.fields[0])[0])
 
 
 class Relay(Node):
     """Answer every message on ``inbox`` with a one-joint message on ``outbox``."""
 
-    def __init__(self, name, inbox, outbox):
+    def __init__(self, name, inbox, outbox, wire, inbox_layout):
         super().__init__(name)
-        self.out = one_joint('motor', 'effort')
+        self.inbox = Wire(wire, inbox_layout)
+        self.outbox = Wire(wire, ANSWER)
         self.publisher = self.create_publisher(JointState, outbox, qos())
-        self.create_subscription(JointState, inbox, self.on_message, qos())
+        self.create_subscription(JointState, inbox, self.on_message, qos(),
+                                 raw=self.inbox.raw)
 
     def on_message(self, msg):
-        """Copy the stamp, publish the preallocated answer."""
-        self.out.header.stamp = msg.header.stamp
-        self.out.effort[0] = msg.velocity[0] if msg.velocity else msg.effort[0]
-        self.publisher.publish(self.out)
+        """Answer with the same stamp and value."""
+        self.outbox.send(self.publisher, *self.inbox.read(msg))
 
 
 class Source(Node):
-    """Publish sample k+1 when the answer to sample k arrives; time ``samples`` of them."""
+    """Publish samples, time the answers (lockstep, or on a timer at ``rate``)."""
 
-    def __init__(self, samples, warmup, relays=2):
+    def __init__(self, samples, warmup, wire, rate=None, seconds=0.0):
         super().__init__('echo_source')
         from rclpy.task import Future
-        self.samples, self.warmup, self.relays = samples, max(1, warmup), relays
+        self.samples, self.warmup = samples, max(1, warmup)
+        self.rate, self.seconds = rate, seconds
         self.done = Future()
         self.k = 0
         self.started = None
-        self.msg = JointState()
-        self.msg.name = ['motor', 'load']
-        self.msg.position = [0.0, 0.0]
-        self.msg.velocity = [0.0, 0.0]
-        self.msg.effort = [0.0, 0.0]
+        self.out = Wire(wire, SAMPLE)
+        self.answers = Wire(wire, ANSWER)
         self.publisher = self.create_publisher(JointState, TOPICS[0], qos())
-        self.create_subscription(JointState, TOPICS[-1], self.on_answer, qos())
+        self.create_subscription(JointState, TOPICS[-1], self.on_answer, qos(),
+                                 raw=self.answers.raw)
         self.timer = self.create_timer(0.05, self.wait_for_graph)
         self.ready_since = None
         self.sent = None
         self.resent = 0
+        self.sent_ns = {}
+        self.latencies = []
+        self.answered = 0
 
     def wait_for_graph(self):
         """Start (from inside the executor) once the relays are matched and settled."""
@@ -92,20 +132,55 @@ class Source(Node):
         if self.ready_since is None:
             self.ready_since = now
         elif now - self.ready_since > 0.3:
-            self.publish_sample()
+            if self.rate:
+                self.timer.cancel()
+                self.started = time.perf_counter()
+                self.timer = self.create_timer(1.0 / self.rate, self.tick)
+            else:
+                self.publish_sample()
 
     def publish_sample(self):
         """Publish sample k (stamp k ms)."""
-        stamp = self.msg.header.stamp
-        stamp.sec, stamp.nanosec = divmod(self.k * 1_000_000, 1_000_000_000)
-        self.msg.velocity[0] = float(self.k)
         self.sent = time.monotonic()
-        self.publisher.publish(self.msg)
+        self.sent_ns[self.k] = time.monotonic_ns()
+        self.out.send(self.publisher, self.k * 1_000_000, float(self.k))
+
+    def tick(self):
+        """Timed mode: send the next sample (the previous one is late if still unanswered)."""
+        if time.perf_counter() - self.started >= self.seconds:
+            self.timer.cancel()
+            self.done.set_result(self.timed_result())
+            return
+        self.sent_ns.pop(self.k - 100, None)
+        self.publish_sample()
+        self.k += 1
+
+    def timed_result(self):
+        """Latency percentiles and deadline misses of the timed mode."""
+        latencies = sorted(self.latencies)
+        n = len(latencies)
+
+        def percentile(q):
+            return latencies[min(n - 1, int(q * n))] if n else float('nan')
+
+        return {'samples': self.k, 'answered_in_time': self.answered,
+                'miss_ratio': 1.0 - self.answered / self.k if self.k else float('nan'),
+                'latency_p50_s': percentile(0.5), 'latency_p99_s': percentile(0.99),
+                'latency_max_s': latencies[-1] if n else float('nan')}
 
     def on_answer(self, msg):
-        """Sample k answered: next one, or finish."""
-        if msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec != self.k * 1_000_000:
+        """An answer: time it (timed mode), or send the next sample / finish (lockstep)."""
+        stamp, _ = self.answers.read(msg)
+        if self.rate:
+            k = stamp // 1_000_000
+            sent = self.sent_ns.pop(k, None)
+            if sent is not None:
+                self.latencies.append((time.monotonic_ns() - sent) * 1e-9)
+                self.answered += k == self.k - 1  # before the next tick sent sample k + 1
             return
+        if stamp != self.k * 1_000_000:
+            return
+        self.sent_ns.clear()
         self.k += 1
         if self.k == self.warmup:
             self.started = time.perf_counter()
@@ -118,15 +193,15 @@ class Source(Node):
         self.publish_sample()
 
 
-def make_nodes(role, samples, warmup):
+def make_nodes(args):
     """The nodes of one role ('all' = the whole echo)."""
     nodes = []
-    if role in ('relay1', 'all'):
-        nodes.append(Relay('echo_relay1', TOPICS[0], TOPICS[1]))
-    if role in ('relay2', 'all'):
-        nodes.append(Relay('echo_relay2', TOPICS[1], TOPICS[2]))
-    if role in ('source', 'all'):
-        nodes.append(Source(samples, warmup))
+    if args.role in ('relay1', 'all'):
+        nodes.append(Relay('echo_relay1', TOPICS[0], TOPICS[1], args.wire, SAMPLE))
+    if args.role in ('relay2', 'all'):
+        nodes.append(Relay('echo_relay2', TOPICS[1], TOPICS[2], args.wire, ANSWER))
+    if args.role in ('source', 'all'):
+        nodes.append(Source(args.samples, args.warmup, args.wire, args.rate, args.seconds))
     return nodes
 
 
@@ -136,6 +211,9 @@ def main(argv=None):
     parser.add_argument('--role', required=True, choices=('source', 'relay1', 'relay2', 'all'))
     parser.add_argument('--samples', type=int, default=5000)
     parser.add_argument('--warmup', type=int, default=200)
+    parser.add_argument('--wire', choices=('typed', 'raw'), default='typed')
+    parser.add_argument('--rate', type=float, help='timed mode: samples per second')
+    parser.add_argument('--seconds', type=float, default=10.0, help='timed mode: length [s]')
     parser.add_argument('--timeout', type=float, default=120.0)
     args = parser.parse_args(argv)
     from srrc_ros.tools.common import confine_this_process
@@ -146,7 +224,7 @@ def main(argv=None):
     from srrc_ros.nodes.common import make_executor
 
     rclpy.init()
-    nodes = make_nodes(args.role, args.samples, args.warmup)
+    nodes = make_nodes(args)
     executor = make_executor()
     for node in nodes:
         executor.add_node(node)

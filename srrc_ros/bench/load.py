@@ -29,18 +29,16 @@ def main(argv=None):
     from srrc_ros.tools.common import confine_this_process
     confine_this_process()
     import rclpy
-    from sensor_msgs.msg import JointState
 
-    from srrc_ros.nodes.common import JointBuffer, PUBLISH_QOS
+    from srrc_ros.nodes.common import JointPublisher
+    from srrc_ros.wire import FIELDS
 
     rclpy.init()
     node = rclpy.create_node('bench_load', namespace=args.namespace)
     topics = TOPICS[:args.topics]
-    publishers = [node.create_publisher(JointState, t, PUBLISH_QOS) for t in topics]
-    buffers = [JointBuffer(('motor', 'load'), ('position', 'velocity', 'effort'))
-               for _ in topics]
+    publishers = [JointPublisher(node, t, ('motor', 'load'), FIELDS) for t in topics]
     deadline = time.monotonic() + args.match_timeout
-    while any(p.get_subscription_count() < 1 for p in publishers):
+    while any(p.publisher.get_subscription_count() < 1 for p in publishers):
         if time.monotonic() > deadline:
             print(json.dumps({'error': 'recorder never matched'}), flush=True)
             return 1
@@ -56,10 +54,9 @@ def main(argv=None):
         due = min(total, int((time.monotonic_ns() - start) * args.rate / 1e9) + 1)
         while sent < due:
             stamp = int(sent * 1e9 / args.rate)
-            for publisher, buffer in zip(publishers, buffers):
-                value = float(sent)
-                publisher.publish(buffer.fill(stamp, (value, value), (value, value),
-                                              (value, value)))
+            values = (float(sent),) * 2
+            for publisher in publishers:
+                publisher.publish(stamp, values, values, values)
             sent += 1
         next_tick = start + (time.monotonic_ns() - start) // tick_ns * tick_ns + tick_ns
         delay = (next_tick - time.monotonic_ns()) * 1e-9

@@ -58,15 +58,27 @@ class TwoInertiaPlant:
         self.h_over_J_L = self.h / column('J_L')
         self.friction_M = column('F_M') * self.h_over_J_M
         self.friction_L = column('F_L') * self.h_over_J_L
-        # The batched step works in preallocated buffers (no per-step allocation) and skips
-        # the dead zone and Coulomb terms when no variant has them: with zero backlash and
-        # friction they reduce exactly to the identity (see _step_batch), so the numbers are
-        # bit-identical to the general formulas.
+        # Without backlash and Coulomb friction a period of sub-steps is a linear map of
+        # (state, held torques): a batch then steps with that map (see _step_batch).
         self.linear = not (np.any(self.backlash) or np.any(self.friction_M)
                            or np.any(self.friction_L))
-        self.buffers = [np.empty(self.shape) for _ in range(4)] if self.shape else None
-        self.in_contact = np.empty(self.shape, dtype=bool) if self.shape else None
+        self.period_map = self._period_map() if self.shape and self.linear else None
         self.reset()
+
+    def _period_map(self):
+        """
+        The ``(4, 6, n)`` map of one period for every variant.
+
+        It takes ``(theta_M, theta_L, omega_M, omega_L, T_M, T_L)`` to the new state; column j
+        is the sub-step loop applied to the j-th unit vector.
+        """
+        columns = []
+        for unit in np.eye(6):
+            self.theta_M, self.theta_L, self.omega_M, self.omega_L = (
+                np.full(self.shape, value) for value in unit[:4])
+            self._substeps(unit[4], unit[5])
+            columns.append(np.stack([self.theta_M, self.theta_L, self.omega_M, self.omega_L]))
+        return np.stack(columns, axis=1)
 
     def reset(self, theta_M=0.0, theta_L=0.0, omega_M=0.0, omega_L=0.0):
         """Set the state: angles [rad] and speeds [rad/s]."""
@@ -105,6 +117,8 @@ class TwoInertiaPlant:
                                  float(self.omega_L), float(self.K_s), float(self.C_s),
                                  float(self.backlash))
         twist = self.theta_M - self.theta_L
+        if self.linear:  # no backlash: the dead zone is the identity
+            return self.K_s * twist + self.C_s * (self.omega_M - self.omega_L)
         elastic = np.sign(twist) * np.maximum(np.abs(twist) - self.backlash, 0.0)
         in_contact = np.abs(twist) >= self.backlash
         return self.K_s * elastic + np.where(in_contact, self.C_s * (self.omega_M - self.omega_L),
@@ -120,18 +134,22 @@ class TwoInertiaPlant:
         T_L = saturate(T_L, self.T_L_max)
         if not self.shape:
             self._step_scalar(float(T_M), float(T_L))
-        elif self.linear and np.ndim(T_M) <= 1 and np.ndim(T_L) <= 1:
+        elif self.period_map is not None and np.ndim(T_M) <= 1 and np.ndim(T_L) <= 1:
             self._step_batch(T_M, T_L)
         else:
-            for _ in range(self.substeps):
-                T_s = self.shaft_torque()
-                omega_M = self.omega_M + self.h_over_J_M * (T_M - T_s - self.B_M * self.omega_M)
-                omega_L = self.omega_L + self.h_over_J_L * (T_s - T_L - self.B_L * self.omega_L)
-                self.omega_M = coulomb(omega_M, self.friction_M)
-                self.omega_L = coulomb(omega_L, self.friction_L)
-                self.theta_M = self.theta_M + self.h * self.omega_M
-                self.theta_L = self.theta_L + self.h * self.omega_L
+            self._substeps(T_M, T_L)
         return T_M, T_L
+
+    def _substeps(self, T_M, T_L):
+        """The sub-step loop of one period (any shapes; the general formulas)."""
+        for _ in range(self.substeps):
+            T_s = self.shaft_torque()
+            omega_M = self.omega_M + self.h_over_J_M * (T_M - T_s - self.B_M * self.omega_M)
+            omega_L = self.omega_L + self.h_over_J_L * (T_s - T_L - self.B_L * self.omega_L)
+            self.omega_M = coulomb(omega_M, self.friction_M)
+            self.omega_L = coulomb(omega_L, self.friction_L)
+            self.theta_M = self.theta_M + self.h * self.omega_M
+            self.theta_L = self.theta_L + self.h * self.omega_L
 
     def _step_scalar(self, T_M, T_L):
         """The substep loop of one rig on Python floats (same IEEE operations, in order)."""
@@ -154,38 +172,19 @@ class TwoInertiaPlant:
 
     def _step_batch(self, T_M, T_L):
         """
-        The substep loop of a batch without backlash and Coulomb friction, in place.
+        One period of a linear batch: ``x_next = P [x; T_M; T_L]`` with the period map P.
 
-        With ``backlash = 0`` the dead zone ``sgn(x) max(|x|, 0)`` is ``x + 0.0`` and with zero
-        friction ``coulomb(x, 0)`` is ``x + 0.0``; since the state never holds -0.0 (reset adds
-        to +0.0 and a sum is -0.0 only if both terms are), both are exactly ``x``. The
-        remaining operations are the general ones in the same order, so every bit agrees.
+        P is the sub-step loop itself applied to unit vectors, so this is the same discrete
+        system as ``_substeps``, evaluated in a different order: results agree to rounding
+        (about 1e-13 relative, ``test/test_core_plant.py``) at a tenth of the numpy work.
         """
-        twist, shaft, damping, change = self.buffers
-        # New state arrays, so arrays handed out by measure() keep the sample they describe.
-        theta_M, theta_L = self.theta_M.copy(), self.theta_L.copy()
-        omega_M, omega_L = self.omega_M.copy(), self.omega_L.copy()
-        for _ in range(self.substeps):
-            np.subtract(theta_M, theta_L, out=twist)
-            np.multiply(self.K_s, twist, out=shaft)
-            np.subtract(omega_M, omega_L, out=damping)
-            np.multiply(self.C_s, damping, out=damping)
-            np.add(shaft, damping, out=shaft)
-            np.subtract(T_M, shaft, out=change)
-            np.multiply(self.B_M, omega_M, out=damping)
-            np.subtract(change, damping, out=change)
-            np.multiply(self.h_over_J_M, change, out=change)
-            np.add(omega_M, change, out=omega_M)
-            np.subtract(shaft, T_L, out=change)
-            np.multiply(self.B_L, omega_L, out=damping)
-            np.subtract(change, damping, out=change)
-            np.multiply(self.h_over_J_L, change, out=change)
-            np.add(omega_L, change, out=omega_L)
-            np.multiply(self.h, omega_M, out=change)
-            np.add(theta_M, change, out=theta_M)
-            np.multiply(self.h, omega_L, out=change)
-            np.add(theta_L, change, out=theta_L)
-        self.theta_M, self.theta_L, self.omega_M, self.omega_L = theta_M, theta_L, omega_M, omega_L
+        augmented = np.empty((6,) + self.shape)
+        augmented[0], augmented[1], augmented[2], augmented[3] = (
+            self.theta_M, self.theta_L, self.omega_M, self.omega_L)
+        augmented[4], augmented[5] = T_M, T_L
+        # A new state array each period: arrays handed out by measure() keep their sample.
+        state = np.einsum('ijn,jn->in', self.period_map, augmented)
+        self.theta_M, self.theta_L, self.omega_M, self.omega_L = state
 
 
 def coulomb(speed, loss):

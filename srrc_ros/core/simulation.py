@@ -72,7 +72,8 @@ def simulate(experiment, plant_rigs=None):
     """
     Simulate an Experiment; ``plant_rigs`` (a list of RigParams) makes it a batch.
 
-    Without ``plant_rigs`` the plant is ``experiment.true_rig``. The controller always uses
+    A single RigParams as ``plant_rigs`` is the plant of a one-rig run; without
+    ``plant_rigs`` the plant is ``experiment.true_rig``. The controller always uses
     the nominal ``experiment.rig`` and its design.
     """
     rig = experiment.rig

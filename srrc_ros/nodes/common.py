@@ -5,8 +5,9 @@ Nodes stay thin: they declare their parameters from tables here, turn messages i
 call srrc_ros.core and publish. All joint-space signals are stamped sensor_msgs/JointState.
 """
 
-from array import array as array_type
+import contextlib
 from dataclasses import dataclass, fields
+import gc
 import math
 import os
 import sys
@@ -36,6 +37,8 @@ from sensor_msgs.msg import JointState
 from srrc_ros.core.config import ControlSettings, FEEDBACK_SIGNALS, unflatten
 from srrc_ros.core.profiles import Profile, PROFILE_TYPES
 from srrc_ros.core.rig import ConfigError, NS_PER_S, RigParams, sample_time
+from srrc_ros.wire import decode as wire_decode
+from srrc_ros.wire import JointStateLayout
 
 MOTOR, LOAD = 'motor', 'load'
 
@@ -224,64 +227,62 @@ def stamp_ns(msg):
     return msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec
 
 
-def set_stamp(msg, nanoseconds):
-    """Write integer nanoseconds into the message's header stamp."""
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(nanoseconds), NS_PER_S)
-
-
-def joint_message(stamp, names, position=None, velocity=None, effort=None):
-    """A stamped JointState; ``stamp`` in ns; value lists as floats."""
-    msg = JointState()
-    set_stamp(msg, stamp)
-    msg.name = list(names)
-    if position is not None:
-        msg.position = [float(v) for v in position]
-    if velocity is not None:
-        msg.velocity = [float(v) for v in velocity]
-    if effort is not None:
-        msg.effort = [float(v) for v in effort]
-    return msg
-
-
-class JointBuffer:
+class JointPublisher:
     """
-    One preallocated stamped JointState, refilled for every sample (no per-message allocation).
+    A publisher of one fixed JointState layout that sends CDR bytes (see srrc_ros.wire).
 
-    ``fields`` are the JointState arrays to carry (e.g. ``('effort',)``), each with one entry per
-    joint of ``names``. ``fill(stamp, *values)`` writes the stamp [ns] and, per field, a
-    sequence of per-joint values (or one float for a one-joint message) and returns the
-    message. Publishing serializes at once, so refilling a published message is safe.
+    ``publish(stamp_ns, *values)`` takes one value per field of ``fields`` (in the message's
+    field order): a float for one joint, else a sequence with one float per joint; it returns
+    the bytes sent, which ``publish_bytes`` can send again.
     """
 
-    def __init__(self, names, fields):
-        self.msg = JointState()
-        self.msg.name = list(names)
-        for field in fields:
-            setattr(self.msg, field, [0.0] * len(names))
-        self.stamp = self.msg.header.stamp
-        self.arrays = [getattr(self.msg, field) for field in fields]
-        self.single = len(names) == 1
+    def __init__(self, node, topic, names, fields, qos=PUBLISH_QOS):
+        self.layout = JointStateLayout(names, fields)
+        self.publisher = node.create_publisher(JointState, topic, qos)
 
-    def fill(self, stamp, *values):
-        """Write ``stamp`` [ns] and the values (in the order of ``fields``); return the msg."""
-        self.stamp.sec, self.stamp.nanosec = divmod(stamp, NS_PER_S)
-        if self.single:
-            for array, value in zip(self.arrays, values):
-                array[0] = value
-        else:
-            for array, value in zip(self.arrays, values):
-                array[:] = array_type('d', value)
-        return self.msg
+    def publish(self, stamp_ns, *values):
+        """Publish the layout's message with ``stamp_ns`` and ``values``; return its bytes."""
+        data = self.layout.encode(stamp_ns, *values)
+        self.publisher.publish(data)
+        return data
+
+    def publish_bytes(self, data):
+        """Publish an already encoded message."""
+        self.publisher.publish(data)
+
+
+def subscribe_joints(node, topic, callback, names=None, fields=()):
+    """
+    Subscribe to a JointState topic without rclpy's message conversion.
+
+    ``callback(sample)`` gets a ``srrc_ros.wire.JointSample``; messages of the layout
+    (``names``, ``fields``) the node expects decode on the fast path, any other JointState
+    through the general decoder. Undecodable bytes are counted and logged, never passed on.
+    """
+    decode = JointStateLayout(names, fields).decode if names else wire_decode
+
+    def on_bytes(data):
+        try:
+            sample = decode(data)
+        except ValueError as error:
+            node.diagnostics.count(f'dropped {topic}: undecodable')
+            node.get_logger().warning(f'{topic} dropped: {error}', throttle_duration_sec=1.0)
+            return
+        callback(sample)
+
+    return node.create_subscription(JointState, topic, on_bytes, CONTROL_QOS, raw=True)
 
 
 class ProfileCache:
     """
     A Profile evaluated on blocks of sample times, for one value per sample in a node.
 
-    ``value(offset_ns)`` is ``profile(sample_time(offset_ns))``; offsets on the sample grid
-    (multiples of ``period_ns``) are read from a block of ``block`` samples evaluated at once
-    over the same times as ``core.simulation.simulate`` uses, so the node gets the numbers of
-    the offline simulation at a fraction of the per-call cost.
+    ``value(offset_ns)`` is the profile at the sample instant nearest ``offset_ns`` after the
+    first sample. Values are read from a block of ``block`` samples evaluated at once over the
+    same times as ``core.simulation.simulate`` uses, so a lockstep node (stamps on the grid)
+    gets the numbers of the offline simulation at a fraction of the per-call cost. Real-time
+    stamps are wall-clock and fall between grid points: rounding them to the nearest sample
+    moves the profile by at most T_s/2, less than the loop's one sample of delay.
     """
 
     def __init__(self, profile, period_ns, block=1024):
@@ -292,10 +293,10 @@ class ProfileCache:
         self.values = ()
 
     def value(self, offset_ns):
-        """Profile value at ``offset_ns`` after the first sample."""
-        index, rest = divmod(offset_ns, self.period_ns)
-        if rest or index < 0:
-            return self.profile(sample_time(offset_ns))
+        """Profile value at the sample nearest ``offset_ns`` after the first sample."""
+        index = (offset_ns + self.period_ns // 2) // self.period_ns
+        if index < 0:
+            return self.profile(sample_time(index * self.period_ns))
         position = index - (self.first if self.first is not None else index + 1)
         if not 0 <= position < len(self.values):
             self.first, position = index, 0
@@ -303,25 +304,6 @@ class ProfileCache:
             self.values = np.asarray(self.profile(sample_time(ks * self.period_ns)),
                                      dtype=float).tolist()
         return self.values[position]
-
-
-def single_value(msg, joint, field):
-    """
-    The value of ``field`` for ``joint`` in a JointState, or raise ValueError with the reason.
-
-    Rejects a message that lacks the joint, lacks the field or carries a non-finite value.
-    """
-    try:
-        index = list(msg.name).index(joint)
-    except ValueError:
-        raise ValueError(f'joint names {list(msg.name)} lack {joint!r}') from None
-    values = getattr(msg, field)
-    if len(values) <= index:
-        raise ValueError(f'{field} has no entry for {joint!r}')
-    value = float(values[index])
-    if not math.isfinite(value):
-        raise ValueError(f'{field} of {joint!r} is not finite ({value})')
-    return value
 
 
 class LoopDiagnostics:
@@ -469,7 +451,8 @@ def run(node_factory, args=None):
         node = node_factory()
         executor = make_executor()
         executor.add_node(node)
-        spin_until_done(executor, node.done)
+        with settled_heap():
+            spin_until_done(executor, node.done)
         code = node.exit_code
     except (ConfigError, ParameterException, InvalidParameterTypeException,
             InvalidParameterValueException) as error:
@@ -483,6 +466,24 @@ def run(node_factory, args=None):
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+@contextlib.contextmanager
+def settled_heap():
+    """
+    Keep everything allocated so far out of the garbage collector's view (``gc.freeze``).
+
+    The modules and nodes built at start-up are ~100,000 long-lived objects; a full
+    collection walking them stalls the loop for tens of milliseconds. The loop itself makes
+    only short-lived objects, which the young generations clear in microseconds. The heap is
+    unfrozen on exit: tearing rclpy down with frozen objects crashes the interpreter's exit.
+    """
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 def spin_until_done(executor, done):

@@ -7,28 +7,27 @@ chirp, M-sequence or piecewise, with start time and amplitude.
 """
 
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
 
 from srrc_ros.nodes.common import (
-    CONTROL_QOS,
     current,
     declare,
     DIAGNOSTIC_PARAMS,
-    JointBuffer,
+    JointPublisher,
     LOAD,
     LoopDiagnostics,
+    MOTOR,
     overlay,
     ParameterGate,
     profile_from,
     profile_params,
     ProfileCache,
-    PUBLISH_QOS,
     rig_from,
     RIG_PARAMS,
     run,
     SrrcNode,
-    stamp_ns,
+    subscribe_joints,
 )
+from srrc_ros.wire import FIELDS
 
 DISTURBANCE_PARAMS = profile_params('disturbance')
 
@@ -43,14 +42,13 @@ class DisturbanceInjectorNode(Node, SrrcNode):
         self.rig = rig_from(current(self, RIG_PARAMS, 'rig.'))
         self.profile = self.build({})
         self.profile_values = ProfileCache(self.profile, self.rig.period_ns)
-        self.load_buffer = JointBuffer([LOAD], ('effort',))
         self.gate = ParameterGate(self, self.build)
         self.diagnostics = LoopDiagnostics(self, self.rig.T_s)
         self.first_stamp = None
         self.last_stamp = None
         self.last_torque = 0.0
-        self.publisher = self.create_publisher(JointState, 'load_torque_command', PUBLISH_QOS)
-        self.create_subscription(JointState, 'joint_states', self.on_joint_states, CONTROL_QOS)
+        self.publisher = JointPublisher(self, 'load_torque_command', [LOAD], ('effort',))
+        subscribe_joints(self, 'joint_states', self.on_joint_states, [MOTOR, LOAD], FIELDS)
 
     def build(self, overrides):
         """Validate the disturbance profile (current values with ``overrides``)."""
@@ -59,7 +57,7 @@ class DisturbanceInjectorNode(Node, SrrcNode):
 
     def on_joint_states(self, msg):
         """Answer one sample with the profile's torque at its time."""
-        stamp = stamp_ns(msg)
+        stamp = msg.stamp_ns
         if self.last_stamp is not None and stamp < self.last_stamp:
             self.diagnostics.count('dropped: stale sample')
             return
@@ -73,7 +71,7 @@ class DisturbanceInjectorNode(Node, SrrcNode):
             self.last_torque = self.profile_values.value(stamp - self.first_stamp)
             self.last_stamp = stamp
             self.diagnostics.sample()
-        self.publisher.publish(self.load_buffer.fill(stamp, self.last_torque))
+        self.publisher.publish(stamp, self.last_torque)
 
 
 def main(args=None):

@@ -8,29 +8,27 @@ resonance ratio control; ``control.T_q`` 'auto' uses eq. 15.
 """
 
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
 
 from srrc_ros.core.blocks import ResonanceRatioControl
 from srrc_ros.nodes.common import (
     control_from,
     CONTROL_PARAMS,
-    CONTROL_QOS,
     current,
     declare,
     DIAGNOSTIC_PARAMS,
-    JointBuffer,
+    JointPublisher,
+    LOAD,
     LoopDiagnostics,
     MOTOR,
     overlay,
     ParameterGate,
-    PUBLISH_QOS,
     rig_from,
     RIG_PARAMS,
     run,
-    single_value,
     SrrcNode,
-    stamp_ns,
+    subscribe_joints,
 )
+from srrc_ros.wire import FIELDS, single_value
 
 PENDING_LIMIT = 100  # unpaired samples kept before the oldest are dropped
 
@@ -53,15 +51,13 @@ class DisturbanceObserverNode(Node, SrrcNode):
         self.references = {}
         self.last_stamp = None
         self.last_outputs = None
-        self.command_buffer = JointBuffer([MOTOR], ('effort',))
-        self.estimate_buffer = JointBuffer([MOTOR], ('effort',))
-        self.command_publisher = self.create_publisher(
-            JointState, 'motor_torque_command', PUBLISH_QOS)
-        self.estimate_publisher = self.create_publisher(
-            JointState, 'disturbance_estimate', PUBLISH_QOS)
-        self.create_subscription(JointState, 'joint_states', self.on_joint_states, CONTROL_QOS)
-        self.create_subscription(JointState, 'torque_reference', self.on_torque_reference,
-                                 CONTROL_QOS)
+        self.command_publisher = JointPublisher(self, 'motor_torque_command', [MOTOR],
+                                                ('effort',))
+        self.estimate_publisher = JointPublisher(self, 'disturbance_estimate', [MOTOR],
+                                                 ('effort',))
+        subscribe_joints(self, 'joint_states', self.on_joint_states, [MOTOR, LOAD], FIELDS)
+        subscribe_joints(self, 'torque_reference', self.on_torque_reference, [MOTOR],
+                         ('effort',))
 
     def build(self, overrides):
         """Validate the control settings (current values with ``overrides``) -> Design."""
@@ -77,7 +73,7 @@ class DisturbanceObserverNode(Node, SrrcNode):
 
     def store(self, pending, msg, field, topic):
         """Validate and file one input by stamp, then answer every complete pair."""
-        stamp = stamp_ns(msg)
+        stamp = msg.stamp_ns
         try:
             pending[stamp] = single_value(msg, MOTOR, field)
         except ValueError as error:
@@ -115,8 +111,8 @@ class DisturbanceObserverNode(Node, SrrcNode):
 
     def publish(self, stamp, T_M, T_d_hat):
         """Publish the answer to sample ``stamp``."""
-        self.command_publisher.publish(self.command_buffer.fill(stamp, T_M))
-        self.estimate_publisher.publish(self.estimate_buffer.fill(stamp, T_d_hat))
+        self.command_publisher.publish(stamp, T_M)
+        self.estimate_publisher.publish(stamp, T_d_hat)
 
 
 def main(args=None):

@@ -27,16 +27,14 @@ from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock as ClockMessage
-from sensor_msgs.msg import JointState
 
 from srrc_ros.core.rig import ConfigError, NS_PER_S
 from srrc_ros.drives.base import backend_class
 from srrc_ros.nodes.common import (
-    CONTROL_QOS,
     current,
     declare,
     DIAGNOSTIC_PARAMS,
-    JointBuffer,
+    JointPublisher,
     LOAD,
     LoopDiagnostics,
     MOTOR,
@@ -45,10 +43,10 @@ from srrc_ros.nodes.common import (
     rig_from,
     RIG_PARAMS,
     run,
-    single_value,
     SrrcNode,
-    stamp_ns,
+    subscribe_joints,
 )
+from srrc_ros.wire import FIELDS, single_value
 
 DRIVE_PARAMS = [
     Param('backend', 'sim', "drive backend: 'sim' or 'odrive_can'", read_only=True),
@@ -128,14 +126,13 @@ class DriveNode(LifecycleNode, SrrcNode):
             self.get_logger().error(f'configure failed: {error}')
             return TransitionCallbackReturn.FAILURE
         self.diagnostics = LoopDiagnostics(self, self.rig.T_s)
-        self.state_publisher = self.create_publisher(JointState, 'joint_states', PUBLISH_QOS)
+        self.state_publisher = JointPublisher(self, 'joint_states', (MOTOR, LOAD), FIELDS)
         self.clock_publisher = self.create_publisher(ClockMessage, '/clock', PUBLISH_QOS)
-        self.state_buffer = JointBuffer((MOTOR, LOAD), ('position', 'velocity', 'effort'))
         self.clock_message = ClockMessage()
-        self.create_subscription(JointState, 'motor_torque_command', self.on_motor_command,
-                                 CONTROL_QOS)
-        self.create_subscription(JointState, 'load_torque_command', self.on_load_command,
-                                 CONTROL_QOS)
+        subscribe_joints(self, 'motor_torque_command', self.on_motor_command, [MOTOR],
+                         ('effort',))
+        subscribe_joints(self, 'load_torque_command', self.on_load_command, [LOAD],
+                         ('effort',))
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state):
@@ -214,7 +211,7 @@ class DriveNode(LifecycleNode, SrrcNode):
             self.get_logger().warning(f'{joint}_torque_command dropped: {error}',
                                       throttle_duration_sec=1.0)
             return
-        stamp = stamp_ns(msg)
+        stamp = msg.stamp_ns
         if self.lockstep:
             if stamp != self.k * self.period_ns or self.waiting_since is None:
                 if stamp != (self.k - 1) * self.period_ns:  # a re-sent answer is harmless
@@ -268,7 +265,7 @@ class DriveNode(LifecycleNode, SrrcNode):
             self.end_run(1)
         elif now - self.last_send_ns > self.settings['resend_interval'] * NS_PER_S:
             self.diagnostics.count('resent')
-            self.send(self.last_sample)
+            self.send(*self.last_sample)
 
     def start_run(self, now):
         """Sample 0 (lockstep) or the first wall-clock tick (realtime)."""
@@ -296,7 +293,7 @@ class DriveNode(LifecycleNode, SrrcNode):
         """True when the command publishers and the expected subscribers are matched."""
         publishers = all(self.count_publishers(self.resolve(f'{j}_torque_command')) > 0
                          for j in self.required_joints())
-        subscribers = (self.state_publisher.get_subscription_count()
+        subscribers = (self.state_publisher.publisher.get_subscription_count()
                        >= self.settings['expected_subscribers'])
         return publishers and subscribers
 
@@ -312,21 +309,21 @@ class DriveNode(LifecycleNode, SrrcNode):
         """Publish sample k and /clock; wait for its commands."""
         feedback = self.backend.read()
         stamp = self.k * self.period_ns
-        self.last_sample = self.state_buffer.fill(stamp, feedback.position, feedback.velocity,
-                                                  feedback.effort)
+        self.last_sample = (stamp, self.state_publisher.layout.encode(
+            stamp, feedback.position, feedback.velocity, feedback.effort))
         self.commands = {}
         self.waiting_since = time.monotonic_ns()
-        self.send(self.last_sample)  # the loop's critical path first, then /clock
+        self.send(*self.last_sample)  # the loop's critical path first, then /clock
         clock = self.clock_message.clock
         clock.sec, clock.nanosec = divmod(stamp, NS_PER_S)
         self.clock_publisher.publish(self.clock_message)
         self.diagnostics.sample()
 
-    def send(self, msg):
-        """Publish a joint state and remember when."""
+    def send(self, stamp, data):
+        """Publish an encoded joint state and remember when."""
         self.last_send_ns = time.monotonic_ns()
-        self.sent_wall_ns = {stamp_ns(msg): self.last_send_ns}
-        self.state_publisher.publish(msg)
+        self.sent_wall_ns = {stamp: self.last_send_ns}
+        self.state_publisher.publish_bytes(data)
 
     def try_step(self):
         """Integrate one period once every required command of sample k is in."""
@@ -358,13 +355,12 @@ class DriveNode(LifecycleNode, SrrcNode):
         feedback = self.backend.read()
         stamp = self.get_clock().now().nanoseconds
         if feedback.fresh:
-            msg = self.state_buffer.fill(stamp, feedback.position, feedback.velocity,
-                                         feedback.effort)
             sent = self.sent_wall_ns
             sent[stamp] = now_wall
             if len(sent) > SENT_KEPT:  # keep the last 100 ms at 1 kHz (oldest first)
                 del sent[next(iter(sent))]
-            self.state_publisher.publish(msg)
+            self.state_publisher.publish(stamp, feedback.position, feedback.velocity,
+                                         feedback.effort)
             self.last_sample_stamp = stamp
         else:
             self.diagnostics.count('stale feedback')
@@ -428,7 +424,7 @@ class DriveNode(LifecycleNode, SrrcNode):
                                f'({self.k * self.rig.T_s:.3f} s of rig time) in {elapsed:.2f} s')
         # Reliable readers that fall behind (a recorder, a test probe) get the tail of the run
         # from the publishers' history; it dies with this process, so wait for their acks.
-        for publisher in (self.state_publisher, self.clock_publisher,
+        for publisher in (self.state_publisher.publisher, self.clock_publisher,
                           self.diagnostics.publisher):
             publisher.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
         self.finish(code)

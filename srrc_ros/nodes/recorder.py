@@ -32,10 +32,15 @@ controller's publisher, and nothing of a run is lost (publishers keep 100 sample
 history for a recorder that lags). After ``match_timeout_s`` (10 s) the drive topics are
 subscribed anyway and the topics still unmatched are named in a warning.
 
-Known rmw_fastrtps padding quirk: JointStates with empty arrays arrive with 8 trailing bytes
-past the message (rmw_fastrtps_cpp counts alignment padding of the empty double sequences in
-its serialized size). They are stored as received; see ``srrc_ros.bag.reader`` for reading
-them with ``rosbags``, whose strict ``deserialize_cdr`` rejects them.
+Known rmw_fastrtps padding quirk: JointStates with empty arrays published through rclpy's
+message objects arrive with 8 trailing bytes past the message (rmw_fastrtps_cpp counts
+alignment padding of the empty double sequences in its serialized size); the suite's nodes
+send exact-size bytes (``srrc_ros.wire``). Messages are stored as received; see
+``srrc_ros.bag.reader`` for reading padded ones with ``rosbags``, whose strict
+``deserialize_cdr`` rejects them.
+
+Runs at ``niceness`` 10 by default (every thread, DDS's included): the recorder yields the
+CPU to the control loop, and its 1000-deep queues absorb the delay.
 
 Before and while recording, the recorder discovers the nodes in its namespace and fetches all
 their parameters (rcl_interfaces ``list_parameters`` / ``get_parameters``, asynchronously with a
@@ -51,7 +56,7 @@ import signal
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, ParameterType
 from rcl_interfaces.srv import GetParameters, ListParameters
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -63,6 +68,7 @@ from sensor_msgs.msg import JointState
 
 from srrc_ros.bag import schemas
 from srrc_ros.bag.writer import BagWriter, package_version
+from srrc_ros.nodes.common import settled_heap
 
 DEFAULT_TOPICS = (
     'joint_states', 'speed_reference', 'torque_reference', 'motor_torque_command',
@@ -98,6 +104,17 @@ def parameter_value(value):
     return result
 
 
+def set_niceness(value):
+    """Give every thread of this process (DDS's included) at least nice ``value``."""
+    for task in os.listdir('/proc/self/task'):
+        tid = int(task)
+        try:
+            if os.getpriority(os.PRIO_PROCESS, tid) < value:
+                os.setpriority(os.PRIO_PROCESS, tid, value)
+        except OSError:  # a thread that ended meanwhile
+            pass
+
+
 def json_value(value):
     """JSON-encode a parameter value; NaN / inf become the strings JSON allows Python to read."""
     return json.dumps(value)
@@ -124,6 +141,11 @@ class Recorder(Node):
             description='topics that must be matched before the drive topics are subscribed '
                         "(['']: every other topic with publishers in the graph)"))
         self.declare_parameter('match_timeout_s', 10.0)
+        self.declare_parameter('niceness', 10, ParameterDescriptor(
+            description='run at this nice value or lower priority: the recorder yields the '
+                        'CPU to the control loop and its queues absorb the delay',
+            read_only=True, integer_range=[IntegerRange(from_value=0, to_value=19, step=1)]))
+        set_niceness(self.get_parameter('niceness').value)
         bag_path = self.get_parameter('bag_path').value
         if not bag_path:
             stamp = datetime.datetime.now().strftime('%Y_%m_%d-%H_%M_%S')
@@ -375,8 +397,9 @@ def main(args=None):
         else:
             executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok() and not stop['flag']:
-            executor.spin_once(timeout_sec=0.1)
+        with settled_heap():
+            while rclpy.ok() and not stop['flag']:
+                executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

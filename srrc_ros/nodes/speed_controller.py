@@ -8,18 +8,16 @@ an operator. Gains left 'auto' follow eq. 17, 18 from the rig parameters.
 """
 
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
 
 from srrc_ros.core.blocks import SpeedController
 from srrc_ros.core.design import torque_reference_limit
 from srrc_ros.nodes.common import (
     control_from,
     CONTROL_PARAMS,
-    CONTROL_QOS,
     current,
     declare,
     DIAGNOSTIC_PARAMS,
-    JointBuffer,
+    JointPublisher,
     LOAD,
     LoopDiagnostics,
     MOTOR,
@@ -29,14 +27,13 @@ from srrc_ros.nodes.common import (
     profile_from,
     profile_params,
     ProfileCache,
-    PUBLISH_QOS,
     rig_from,
     RIG_PARAMS,
     run,
-    single_value,
     SrrcNode,
-    stamp_ns,
+    subscribe_joints,
 )
+from srrc_ros.wire import FIELDS, single_value
 
 REFERENCE_PARAMS = profile_params('reference') + [
     Param('reference_source', 'profile', "'profile' (reference.*) or 'topic' (speed_reference)"),
@@ -61,16 +58,14 @@ class SpeedControllerNode(Node, SrrcNode):
         self.last_stamp = None
         self.last_outputs = None
         self.topic_reference = 0.0
-        self.torque_buffer = JointBuffer([MOTOR], ('effort',))
-        self.reference_buffer = JointBuffer([MOTOR], ('velocity',))
-        self.torque_publisher = self.create_publisher(JointState, 'torque_reference', PUBLISH_QOS)
+        self.torque_publisher = JointPublisher(self, 'torque_reference', [MOTOR], ('effort',))
         if self.source == 'profile':
-            self.reference_publisher = self.create_publisher(
-                JointState, 'speed_reference', PUBLISH_QOS)
+            self.reference_publisher = JointPublisher(self, 'speed_reference', [MOTOR],
+                                                      ('velocity',))
         else:
-            self.create_subscription(JointState, 'speed_reference', self.on_speed_reference,
-                                     CONTROL_QOS)
-        self.create_subscription(JointState, 'joint_states', self.on_joint_states, CONTROL_QOS)
+            subscribe_joints(self, 'speed_reference', self.on_speed_reference, [MOTOR],
+                             ('velocity',))
+        subscribe_joints(self, 'joint_states', self.on_joint_states, [MOTOR, LOAD], FIELDS)
 
     def build(self, overrides):
         """Validate control and reference settings (current values with ``overrides``)."""
@@ -111,7 +106,7 @@ class SpeedControllerNode(Node, SrrcNode):
 
     def on_joint_states(self, msg):
         """One sample: T_M' from omega_ref and the fed-back speed."""
-        stamp = stamp_ns(msg)
+        stamp = msg.stamp_ns
         if stamp == self.last_stamp:  # the drive re-sent a sample: answer it again
             self.publish(*self.last_outputs)
             return
@@ -143,9 +138,9 @@ class SpeedControllerNode(Node, SrrcNode):
 
     def publish(self, stamp, omega_ref, T_M_ref):
         """Publish the answer to sample ``stamp``."""
-        self.torque_publisher.publish(self.torque_buffer.fill(stamp, T_M_ref))
+        self.torque_publisher.publish(stamp, T_M_ref)
         if self.source == 'profile':
-            self.reference_publisher.publish(self.reference_buffer.fill(stamp, omega_ref))
+            self.reference_publisher.publish(stamp, omega_ref)
 
 
 def main(args=None):

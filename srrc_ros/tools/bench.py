@@ -15,6 +15,7 @@ import math
 import os
 from pathlib import Path
 import platform
+import re
 import signal
 import statistics
 import subprocess
@@ -30,13 +31,13 @@ from srrc_ros.tools.common import config_path, confine_dds, PACKAGE_DIR
 BENCHMARKS = ('lockstep', 'realtime', 'core', 'recorder')
 SIZES = {
     'full': {'echo_samples': 10000, 'lockstep_duration': 10.0, 'rounds': 2,
-             'realtime_duration': 60.0, 'sim_duration': 10.0, 'mc_variants': 1000,
-             'mc_duration': 40.0, 'recorder_rates': [500, 1000, 2000, 4000],
+             'realtime_duration': 60.0, 'realtime_echo_duration': 20.0, 'sim_duration': 10.0,
+             'mc_variants': 1000, 'mc_duration': 40.0, 'recorder_rates': [500, 1000, 2000, 4000],
              'recorder_topics': 6, 'recorder_seconds': 5.0},
     'smoke': {'echo_samples': 300, 'lockstep_duration': 0.3, 'rounds': 1,
-              'realtime_duration': 2.0, 'sim_duration': 0.2, 'mc_variants': 20,
-              'mc_duration': 0.2, 'recorder_rates': [200], 'recorder_topics': 2,
-              'recorder_seconds': 1.0},
+              'realtime_duration': 2.0, 'realtime_echo_duration': 1.0, 'sim_duration': 0.2,
+              'mc_variants': 20, 'mc_duration': 0.2, 'recorder_rates': [200],
+              'recorder_topics': 2, 'recorder_seconds': 1.0},
 }
 DRIVE_STATUS = '/rig/drive: loop'
 
@@ -188,68 +189,87 @@ def write_params(base, directory, name, **drive):
 
 
 def run_rig(params, listener, *extra, timeout=600.0):
-    """Run srrc-rig to completion; return (exit code, drive windows, wall seconds)."""
+    """Run srrc-rig to completion; return (exit code, drive windows, wall seconds, output)."""
     listener.take()
     started = time.monotonic()
-    proc = start('srrc_ros.tools.rig', '--params', params, '--quiet', *extra)
+    proc = start('srrc_ros.tools.rig', '--params', params, '--quiet', *extra,
+                 log=subprocess.STDOUT)
     try:
-        proc.communicate(timeout=timeout)
+        output, _ = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         stop(proc)
+        output, _ = proc.communicate()
     time.sleep(0.5)  # the last /diagnostics
-    return proc.returncode, listener.take(), time.monotonic() - started
+    return proc.returncode, listener.take(), time.monotonic() - started, output or ''
 
 
 # -- 1. lockstep vs the echo floor ---------------------------------------------------------------
 
-def echo_rate(samples, single_process):
-    """Samples/s of the bare three-hop echo (three processes, or three nodes in one)."""
+def run_echo(single_process, *args, timeout=300.0):
+    """Run the bare three-hop echo (three processes, or three nodes in one); its JSON result."""
     module = 'srrc_ros.bench.echo'
     if single_process:
-        result = json_line(start(module, '--role', 'all', '--samples', samples), 300.0)
+        result = json_line(start(module, '--role', 'all', *args), timeout)
     else:
-        relays = [start(module, '--role', role) for role in ('relay1', 'relay2')]
+        relays = [start(module, '--role', role, *args) for role in ('relay1', 'relay2')]
         try:
-            result = json_line(start(module, '--role', 'source', '--samples', samples), 300.0)
+            result = json_line(start(module, '--role', 'source', *args), timeout)
         finally:
             for relay in relays:
                 stop(relay)
-    if not result or 'rate' not in result:
+    if not result or 'error' in result:
         raise RuntimeError(f'echo failed: {result}')
-    return result['rate']
+    return result
 
 
-def loop_rate(windows):
-    """Samples/s of the drive from its diagnostics windows (first and last left out)."""
-    usable = [w for w in windows if w.get('samples', 0) > 1 and 'period_mean_s' in w]
-    if len(usable) >= 3:
-        usable = usable[1:-1]
-    periods = [w['samples'] - 1 for w in usable]
-    if not usable or not sum(periods):
-        return math.nan
-    return sum(periods) / sum(n * w['period_mean_s'] for n, w in zip(periods, usable))
+FINISHED = re.compile(r'run finished after (\d+) samples .* in ([0-9.]+) s')
+
+
+def loop_rate(output):
+    """Samples/s of a lockstep run from the drive's closing log line (sample 0 to the end)."""
+    match = FINISHED.search(output)
+    if not match or not float(match.group(2)):
+        raise RuntimeError(f'no "run finished" line from the drive in: {output[-500:]!r}')
+    return int(match.group(1)) / float(match.group(2))
+
+
+LOOPS = {  # lockstep graphs: name -> srrc-rig arguments
+    'loop': ['--without', 'disturbance_injector'],  # drive -> speed_controller -> observer
+    'full graph': [],  # the loop plus the disturbance injector
+}
 
 
 def bench_lockstep(args, work, listener):
-    """Graph and echo rates, both layouts, interleaved rounds; medians and ratios."""
+    """
+    Graph and echo rates, both layouts, interleaved rounds; medians and ratios.
+
+    Per layout: the echo with rclpy's typed messages (the floor of a plain rclpy node) and
+    with CDR bytes (the suite's wire path), the drive -> speed_controller -> observer loop
+    and the full graph with the disturbance injector.
+    """
     sizes = args.sizes
     params = write_params(args.params, work, 'lockstep', mode='lockstep',
                           duration=sizes['lockstep_duration'])
     rows = {}
     for layout, single in (('separate processes', False), ('one process', True)):
-        echo, graph = [], []
+        rates = {name: [] for name in ('echo typed', 'echo raw', *LOOPS)}
         for _ in range(sizes['rounds']):
-            echo.append(echo_rate(sizes['echo_samples'], single))
-            code, windows, _ = run_rig(params, listener,
-                                       *(['--single-process'] if single else []))
-            if code != 0:
-                raise RuntimeError(f'lockstep rig failed ({layout}): exit {code}')
-            graph.append(loop_rate(windows))
-        ratios = [g / e for g, e in zip(graph, echo)]
-        rows[layout] = {'echo_rate': statistics.median(echo),
-                        'graph_rate': statistics.median(graph),
-                        'ratio': statistics.median(ratios),
-                        'echo_rates': echo, 'graph_rates': graph, 'ratios': ratios}
+            for wire in ('typed', 'raw'):
+                rates[f'echo {wire}'].append(run_echo(
+                    single, '--samples', sizes['echo_samples'], '--wire', wire)['rate'])
+            for name, extra in LOOPS.items():
+                code, _, _, output = run_rig(params, listener, *extra,
+                                             *(['--single-process'] if single else []))
+                if code != 0:
+                    raise RuntimeError(f'lockstep rig failed ({layout}, {name}): exit {code}')
+                rates[name].append(loop_rate(output))
+        row = {f'{name} rates': values for name, values in rates.items()}
+        row.update({f'{name} rate': statistics.median(values) for name, values in rates.items()})
+        for name in LOOPS:
+            for wire in ('typed', 'raw'):
+                row[f'{name} / echo {wire}'] = statistics.median(
+                    g / e for g, e in zip(rates[name], rates[f'echo {wire}']))
+        rows[layout] = row
     return {'executor': os.environ.get('SRRC_EXECUTOR', 'events'), 'layouts': rows,
             'samples_per_run': int(round(sizes['lockstep_duration'] * 1000)) + 1}
 
@@ -260,11 +280,19 @@ def bench_realtime(args, work, listener):
     """
     60 s at 1 kHz with every node and the recorder, in separate processes and in one.
 
-    Returns ``{'layouts': {layout: result}}`` with the drive's diagnostics and the bag counts.
+    Returns ``{'layouts': {layout: result}}`` with the drive's diagnostics, the bag counts
+    and, as the reference, the bare echo (CDR bytes) driven by a 1 kHz timer in the same
+    layout: its round-trip latency and deadline misses are the floor of the loop's.
     """
     layouts = {'separate processes': [], 'one process': ['--single-process']}
-    return {'layouts': {name: realtime_run(args, work, listener, name.replace(' ', '_'), extra)
-                        for name, extra in layouts.items()}}
+    results = {}
+    for name, extra in layouts.items():
+        result = realtime_run(args, work, listener, name.replace(' ', '_'), extra)
+        result['echo'] = run_echo(bool(extra), '--wire', 'raw', '--rate', 1000, '--seconds',
+                                  args.sizes['realtime_echo_duration'],
+                                  timeout=args.sizes['realtime_echo_duration'] + 120.0)
+        results[name] = result
+    return {'layouts': results}
 
 
 def realtime_run(args, work, listener, name, extra):
@@ -273,14 +301,15 @@ def realtime_run(args, work, listener, name, extra):
     params = write_params(args.params, work, f'realtime_{name}', mode='realtime',
                           duration=duration)
     bag = Path(work) / f'realtime_bag_{name}'
-    code, windows, wall = run_rig(params, listener, '--mode', 'realtime', '--bag', bag,
-                                  *extra, timeout=duration + 120.0)
+    code, windows, _, output = run_rig(params, listener, '--mode', 'realtime', '--bag', bag,
+                                       *extra, timeout=duration + 120.0)
     full = [w for w in windows if w.get('samples', 0) > 1 and 'latency_p50_s' in w]
     steady = full[1:-1] if len(full) >= 3 else full
     missed = max([w.get('total missed', 0.0) for w in windows] or [0.0])
-    published = max([w.get('samples published', 0.0) for w in windows] or [0.0])
-    # The drive's own run totals (its last report) beat a sum over windows, of which a
+    # The drive's own total (its closing log line) beats a sum over windows, of which a
     # listener may miss some while the machine is saturated.
+    match = FINISHED.search(output)
+    published = int(match.group(1)) if match else 0
     samples = published or sum(w.get('samples', 0) for w in windows)
     result = {
         'exit_code': code, 'duration_s': duration, 'windows': len(windows), 'samples': samples,
@@ -415,9 +444,13 @@ def table(results):
     lockstep = results.get('lockstep')
     if lockstep:
         for layout, row in lockstep['layouts'].items():
-            lines.append(f"| lockstep graph, {layout} ({lockstep['executor']}) | "
-                         f"{row['graph_rate']:,.0f} samples/s | echo floor "
-                         f"{row['echo_rate']:,.0f} samples/s | {row['ratio']:.2f} x | >= 0.9 x |")
+            for name in LOOPS:
+                lines.append(
+                    f"| lockstep {name}, {layout} ({lockstep['executor']}) | "
+                    f"{row[f'{name} rate']:,.0f} samples/s | echo, typed messages "
+                    f"{row['echo typed rate']:,.0f}/s; echo, CDR bytes "
+                    f"{row['echo raw rate']:,.0f}/s | {row[f'{name} / echo typed']:.2f} x; "
+                    f"{row[f'{name} / echo raw']:.2f} x | >= 0.9 x |")
     for layout, realtime in results.get('realtime', {}).get('layouts', {}).items():
         ms = 1e3
         lines.append(f"| real time 1 kHz, {layout}, {realtime['duration_s']:g} s, recorder on | "
@@ -430,6 +463,12 @@ def table(results):
                      f"{realtime['latency_max_s'] * ms:.2f} ms | | | p99 <= 0.5 ms |")
         lines.append(f"| period jitter (RMS), {layout} | {realtime['period_jitter_s'] * ms:.3f} "
                      f"ms, longest period {realtime['period_max_s'] * ms:.2f} ms | | | |")
+        echo = realtime.get('echo')
+        if echo:
+            lines.append(f"| floor: bare echo at 1 kHz (CDR bytes), {layout} | misses "
+                         f"{echo['miss_ratio']:.3%}; p50 {echo['latency_p50_s'] * ms:.3f} ms, "
+                         f"p99 {echo['latency_p99_s'] * ms:.3f} ms, max "
+                         f"{echo['latency_max_s'] * ms:.2f} ms | | | |")
         bag = realtime.get('bag', {})
         if 'counts' in bag:
             lines.append(f"| recorder in the real-time run, {layout} | joint_states lost: "

@@ -2,10 +2,11 @@
 srrc-rig: start the whole node suite for one run, show progress, stop it cleanly.
 
 Every node runs as its own process (``python -m srrc_ros.nodes.<node> --ros-args ...``, the
-same command ``ros2 run srrc_ros <node>`` runs), or with ``--single-process`` all in this
-process on one executor. The drive ends the run after ``duration``; then the other nodes get
-SIGINT (the recorder closes its bag). Exit status: 0 when every node ended cleanly, 1 when any
-failed, 2 for an invalid configuration, 130 on Ctrl-C.
+same command ``ros2 run srrc_ros <node>`` runs), or with ``--single-process`` the control nodes
+in this process on one executor (the recorder, with ``--bag``, still in its own). The drive
+ends the run after ``duration``; then the other nodes get SIGINT (the recorder closes its bag).
+Exit status: 0 when every node ended cleanly, 1 when any failed, 2 for an invalid
+configuration, 130 on Ctrl-C.
 """
 
 import argparse
@@ -36,7 +37,8 @@ def parse_args(argv=None):
     parser.add_argument('--bag', type=Path, help='record the run to this bag directory')
     parser.add_argument('--namespace', default='rig', help='namespace of the suite (rig)')
     parser.add_argument('--single-process', action='store_true',
-                        help='all nodes in this process on one executor')
+                        help='the control nodes in this process on one executor (the '
+                             'recorder keeps its own process)')
     parser.add_argument('--without', nargs='*', default=[], choices=CONTROLLERS,
                         help='nodes not to start (e.g. disturbance_observer for plain PI)')
     parser.add_argument('--use-sim-time', action='store_true',
@@ -123,34 +125,43 @@ def relay(name, stream, quiet, lines):
             print(f'[{name}] {line}', flush=True)
 
 
-def run_processes(plan):
-    """Start every node as its own process; return the exit status of the run."""
+def start_processes(plan, nodes, children, tails):
+    """Start each of ``nodes`` as its own process (output relayed, last lines kept)."""
     env = confine_dds()
     env['PYTHONUNBUFFERED'] = '1'
+    for node in nodes:
+        command = [sys.executable, '-m', f'srrc_ros.nodes.{node}', *plan.ros_args(node)]
+        child = subprocess.Popen(command, env=env, stdout=subprocess.PIPE,
+                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        children[node] = child
+        tails[node] = []
+        threading.Thread(target=relay, args=(node, child.stdout, plan.args.quiet,
+                                             tails[node]), daemon=True).start()
+
+
+def run_processes(plan):
+    """Start every node as its own process; return the exit status of the run."""
     children = {}
     tails = {}
     try:
-        for node in plan.nodes:
-            command = [sys.executable, '-m', f'srrc_ros.nodes.{node}', *plan.ros_args(node)]
-            child = subprocess.Popen(command, env=env, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-            children[node] = child
-            tails[node] = []
-            threading.Thread(target=relay, args=(node, child.stdout, plan.args.quiet,
-                                                 tails[node]), daemon=True).start()
+        start_processes(plan, plan.nodes, children, tails)
         failed = watch(children)
     except KeyboardInterrupt:
         stop(children)
         print('srrc-rig: interrupted', file=sys.stderr)
         return 130
     stop(children)
-    for node, child in children.items():
-        if child.returncode not in (0, -signal.SIGINT):
-            failed.add(node)
+    return 1 if report_failures(children, tails, failed) else 0
+
+
+def report_failures(children, tails, failed=()):
+    """Name every child that failed (or is in ``failed``) with its last lines; return them."""
+    failed = set(failed) | {node for node, child in children.items()
+                            if child.returncode not in (0, -signal.SIGINT)}
     for node in sorted(failed):
         print(f'srrc-rig: {node} failed (exit {children[node].returncode}); last lines:\n  '
               + '\n  '.join(tails[node][-8:]), file=sys.stderr)
-    return 1 if failed else 0
+    return failed
 
 
 def watch(children):
@@ -179,7 +190,12 @@ def stop(children, grace=10.0):
 
 
 def run_single_process(plan):
-    """All nodes in this process on one executor; return the exit status."""
+    """
+    The control nodes in this process on one executor; return the exit status.
+
+    The recorder (with --bag) still runs as its own process: compressing chunks and writing
+    the file must never hold up the loop's thread.
+    """
     confine_this_process()
     import rclpy
     from rclpy.parameter import Parameter
@@ -187,12 +203,17 @@ def run_single_process(plan):
     from srrc_ros.nodes import common
 
     classes = node_classes()
+    recorder, tails = {}, {}
+    if 'recorder' in plan.nodes:
+        start_processes(plan, ['recorder'], recorder, tails)
     rclpy.init(args=['--ros-args', '-r', f'__ns:={plan.namespace}',
                      '--params-file', str(plan.args.params.resolve())])
     nodes = {}
     code = 0
     try:
         for name in plan.nodes:
+            if name == 'recorder':
+                continue
             kwargs = {'parameter_overrides': [Parameter(k, value=v)
                                               for k, v in plan.overrides(name).items()]}
             if name == 'drive' and 'remap' in plan.drive_overrides:
@@ -201,7 +222,8 @@ def run_single_process(plan):
         executor = common.make_executor()
         for node in nodes.values():
             executor.add_node(node)
-        common.spin_until_done(executor, nodes['drive'].done)
+        with common.settled_heap():
+            common.spin_until_done(executor, nodes['drive'].done)
         code = nodes['drive'].exit_code
     except ConfigError as error:
         print(f'srrc-rig: invalid configuration: {error}', file=sys.stderr)
@@ -213,6 +235,9 @@ def run_single_process(plan):
             node.close()
             node.destroy_node()
         rclpy.try_shutdown()
+        stop(recorder)
+    if report_failures(recorder, tails):
+        code = code or 1
     return code
 
 
