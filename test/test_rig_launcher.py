@@ -1,5 +1,8 @@
 """srrc-rig: exit status when the configuration or a node fails; single-process mode."""
 
+import os
+from pathlib import Path
+
 import helpers
 import pytest
 import yaml
@@ -54,3 +57,36 @@ def test_single_process_run_records_every_sample_in_a_separate_recorder(tmp_path
     for topic in ('joint_states', 'torque_reference', 'motor_torque_command',
                   'load_torque_command'):
         assert recorded.topics[f'/rig/{topic}'].count == 201, topic
+
+
+def scheduling_policies(module, namespace):
+    """SCHED_* policy of every thread of the running ``module`` node in ``namespace``."""
+    for proc in Path('/proc').iterdir():
+        try:
+            argv = (proc / 'cmdline').read_bytes().split(b'\0')
+        except OSError:
+            continue
+        if module.encode() in argv and f'__ns:={namespace}'.encode() in argv:
+            return {int((task / 'stat').read_text().rsplit(')', 1)[1].split()[38])
+                    for task in (proc / 'task').iterdir()}
+    return None
+
+
+def test_rt_priority_puts_the_control_nodes_under_sched_fifo(tmp_path, start_module_process):
+    from srrc_ros.tools.rig import fifo_allowed
+    if not fifo_allowed(10):
+        pytest.skip('SCHED_FIFO is not allowed on this machine')
+    rig = start_module_process('srrc_ros.tools.rig', '--params', TABLE1, '--mode', 'realtime',
+                               '--duration', '30', '--namespace', 'rt_rig', '--rt-priority',
+                               '10', '--bag', tmp_path / 'bag')
+    try:
+        assert helpers.wait_for_output(rig, 'progress: sample', timeout=60), \
+            helpers.process_output(rig)
+        assert 'SCHED_FIFO priority 10' in helpers.process_output(rig)
+        for node in ('drive', 'speed_controller', 'disturbance_observer',
+                     'disturbance_injector'):
+            assert scheduling_policies(f'srrc_ros.nodes.{node}', '/rt_rig') == {
+                os.SCHED_FIFO}, node
+        assert scheduling_policies('srrc_ros.nodes.recorder', '/rt_rig') == {os.SCHED_OTHER}
+    finally:
+        helpers.stop_process(rig)

@@ -27,6 +27,7 @@ import time
 import yaml
 
 from srrc_ros.tools.common import config_path, confine_dds, PACKAGE_DIR
+from srrc_ros.tools.rig import fifo, fifo_allowed
 
 BENCHMARKS = ('lockstep', 'realtime', 'core', 'recorder')
 SIZES = {
@@ -81,11 +82,14 @@ def child_env():
     return env
 
 
-def start(module, *args, log=None):
+def start(module, *args, log=None, rt_priority=0):
     """Start ``python -m module`` in its own process group; stdout piped (text)."""
-    return subprocess.Popen([sys.executable, '-m', module, *map(str, args)], env=child_env(),
+    proc = subprocess.Popen([sys.executable, '-m', module, *map(str, args)], env=child_env(),
                             stdout=subprocess.PIPE, stderr=log or subprocess.DEVNULL,
                             stdin=subprocess.DEVNULL, text=True, start_new_session=True)
+    if rt_priority:
+        fifo(rt_priority, proc.pid)  # as srrc-rig --rt-priority does for the control nodes
+    return proc
 
 
 def stop(proc, timeout=15.0):
@@ -205,15 +209,18 @@ def run_rig(params, listener, *extra, timeout=600.0):
 
 # -- 1. lockstep vs the echo floor ---------------------------------------------------------------
 
-def run_echo(single_process, *args, timeout=300.0):
+def run_echo(single_process, *args, timeout=300.0, rt_priority=0):
     """Run the bare three-hop echo (three processes, or three nodes in one); its JSON result."""
     module = 'srrc_ros.bench.echo'
     if single_process:
-        result = json_line(start(module, '--role', 'all', *args), timeout)
+        result = json_line(start(module, '--role', 'all', *args, rt_priority=rt_priority),
+                           timeout)
     else:
-        relays = [start(module, '--role', role, *args) for role in ('relay1', 'relay2')]
+        relays = [start(module, '--role', role, *args, rt_priority=rt_priority)
+                  for role in ('relay1', 'relay2')]
         try:
-            result = json_line(start(module, '--role', 'source', *args), timeout)
+            result = json_line(start(module, '--role', 'source', *args,
+                                     rt_priority=rt_priority), timeout)
         finally:
             for relay in relays:
                 stop(relay)
@@ -276,22 +283,33 @@ def bench_lockstep(args, work, listener):
 
 # -- 2. real time at 1 kHz ----------------------------------------------------------------------
 
+RT_PRIORITY = 50  # SCHED_FIFO priority of the real-time runs that use it
+
+
 def bench_realtime(args, work, listener):
     """
     60 s at 1 kHz with every node and the recorder, in separate processes and in one.
 
-    Returns ``{'layouts': {layout: result}}`` with the drive's diagnostics, the bag counts
-    and, as the reference, the bare echo (CDR bytes) driven by a 1 kHz timer in the same
-    layout: its round-trip latency and deadline misses are the floor of the loop's.
+    Each layout runs with normal scheduling and, where this machine allows it, with the
+    control nodes under SCHED_FIFO (``srrc-rig --rt-priority``). Returns ``{'layouts':
+    {name: result}}`` with the drive's diagnostics, the bag counts and, as the reference, the
+    bare echo (CDR bytes, same scheduling) driven by a 1 kHz timer in the same layout: its
+    round-trip latency and deadline misses are the floor of the loop's.
     """
     layouts = {'separate processes': [], 'one process': ['--single-process']}
+    priorities = [0] + ([RT_PRIORITY] if fifo_allowed(RT_PRIORITY) else [])
     results = {}
-    for name, extra in layouts.items():
-        result = realtime_run(args, work, listener, name.replace(' ', '_'), extra)
-        result['echo'] = run_echo(bool(extra), '--wire', 'raw', '--rate', 1000, '--seconds',
-                                  args.sizes['realtime_echo_duration'],
-                                  timeout=args.sizes['realtime_echo_duration'] + 120.0)
-        results[name] = result
+    for priority in priorities:
+        for layout, extra in layouts.items():
+            name = layout + (', SCHED_FIFO' if priority else '')
+            rt = ['--rt-priority', priority] if priority else []
+            result = realtime_run(args, work, listener, name.replace(' ', '_').replace(',', ''),
+                                  [*extra, *rt])
+            result['echo'] = run_echo(
+                bool(extra), '--wire', 'raw', '--rate', 1000, '--seconds',
+                args.sizes['realtime_echo_duration'], rt_priority=priority,
+                timeout=args.sizes['realtime_echo_duration'] + 120.0)
+            results[name] = result
     return {'layouts': results}
 
 

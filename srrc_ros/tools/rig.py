@@ -10,6 +10,7 @@ configuration, 130 on Ctrl-C.
 """
 
 import argparse
+import os
 from pathlib import Path
 import signal
 import subprocess
@@ -43,6 +44,10 @@ def parse_args(argv=None):
                         help='nodes not to start (e.g. disturbance_observer for plain PI)')
     parser.add_argument('--use-sim-time', action='store_true',
                         help='the controllers follow /clock (lockstep)')
+    parser.add_argument('--rt-priority', type=int, default=0, choices=range(0, 100),
+                        metavar='0-99', help='realtime mode: run the control nodes under '
+                        'SCHED_FIFO at this priority (needs CAP_SYS_NICE; 0 = off; the '
+                        'recorder keeps normal scheduling)')
     parser.add_argument('--quiet', action='store_true', help='no per-node log lines')
     return parser.parse_args(argv)
 
@@ -68,6 +73,10 @@ class Plan:
         if 'disturbance_observer' not in self.nodes:
             overrides['remap'] = 'motor_torque_command:=torque_reference'
         self.drive_overrides = overrides
+        sections = read_parameter_file(args.params)
+        self.mode = args.mode or node_parameters(sections, 'drive', self.namespace).get(
+            'mode', 'lockstep')
+        self.rt_priority = args.rt_priority if self.mode == 'realtime' else 0
 
     def overrides(self, node):
         """Parameters this run sets on ``node`` over the file's values."""
@@ -133,10 +142,36 @@ def start_processes(plan, nodes, children, tails):
         command = [sys.executable, '-m', f'srrc_ros.nodes.{node}', *plan.ros_args(node)]
         child = subprocess.Popen(command, env=env, stdout=subprocess.PIPE,
                                  stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        if plan.rt_priority and node != 'recorder':
+            # The child is still starting Python, single-threaded: its threads inherit this.
+            fifo(plan.rt_priority, child.pid)
         children[node] = child
         tails[node] = []
         threading.Thread(target=relay, args=(node, child.stdout, plan.args.quiet,
                                              tails[node]), daemon=True).start()
+
+
+def fifo(priority, pid=0):
+    """Put a process under SCHED_FIFO at ``priority`` (threads it creates later inherit it)."""
+    os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(priority))
+
+
+def fifo_allowed(priority):
+    """True when this process may use SCHED_FIFO at ``priority`` (tried, then undone)."""
+    try:
+        fifo(priority)
+    except OSError:
+        return False
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return True
+
+
+def check_rt_priority(plan):
+    """Turn ``--rt-priority`` off, saying why, when this machine does not allow it."""
+    if plan.rt_priority and not fifo_allowed(plan.rt_priority):
+        print(f'srrc-rig: SCHED_FIFO priority {plan.rt_priority} is not allowed here (needs '
+              f'root or CAP_SYS_NICE); running with normal scheduling', file=sys.stderr)
+        plan.rt_priority = 0
 
 
 def run_processes(plan):
@@ -206,6 +241,8 @@ def run_single_process(plan):
     recorder, tails = {}, {}
     if 'recorder' in plan.nodes:
         start_processes(plan, ['recorder'], recorder, tails)
+    if plan.rt_priority:
+        fifo(plan.rt_priority)  # after the recorder started: it keeps normal scheduling
     rclpy.init(args=['--ros-args', '-r', f'__ns:={plan.namespace}',
                      '--params-file', str(plan.args.params.resolve())])
     nodes = {}
@@ -262,10 +299,13 @@ def main(argv=None):
         print(f'srrc-rig: invalid configuration in {args.params}: {error}', file=sys.stderr)
         return 2
     plan = Plan(args)
+    check_rt_priority(plan)
     duration = args.duration if args.duration is not None else experiment.duration
     print(f"srrc-rig: {', '.join(plan.nodes)} in {plan.namespace}; "
-          f"{args.mode or 'file'} mode, {duration:g} s"
-          + (f', recording to {args.bag}' if args.bag else ''), flush=True)
+          f"{plan.mode} mode, {duration:g} s"
+          + (f', recording to {args.bag}' if args.bag else '')
+          + (f', SCHED_FIFO priority {plan.rt_priority}' if plan.rt_priority else ''),
+          flush=True)
     started = time.monotonic()
     with tempfile.TemporaryDirectory(prefix='srrc-rig-') as directory:
         plan.write_overrides(directory)
