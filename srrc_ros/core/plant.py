@@ -14,7 +14,9 @@ zero-order-hold input (the torques are constant over the period). Each step is s
 implicit: it removes up to ``F h / J`` of speed but never reverses it, so a shaft at rest
 with less than the breakaway torque stays exactly at rest (no chatter at zero speed).
 
-All coefficients may be arrays of variants (one plant per element) for batched simulation.
+All coefficients may be arrays of variants (one plant per element) for batched simulation; a
+batch without backlash and Coulomb friction steps with the exact map of one period of
+sub-steps (one ``einsum`` per period instead of the sub-step loop).
 """
 
 import math

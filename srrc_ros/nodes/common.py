@@ -37,7 +37,6 @@ from sensor_msgs.msg import JointState
 from srrc_ros.core.config import ControlSettings, FEEDBACK_SIGNALS, unflatten
 from srrc_ros.core.profiles import Profile, PROFILE_TYPES
 from srrc_ros.core.rig import ConfigError, NS_PER_S, RigParams, sample_time
-from srrc_ros.wire import decode as wire_decode
 from srrc_ros.wire import JointStateLayout
 
 MOTOR, LOAD = 'motor', 'load'
@@ -251,7 +250,7 @@ class JointPublisher:
         self.publisher.publish(data)
 
 
-def subscribe_joints(node, topic, callback, names=None, fields=()):
+def subscribe_joints(node, topic, callback, names, fields):
     """
     Subscribe to a JointState topic without rclpy's message conversion.
 
@@ -259,7 +258,7 @@ def subscribe_joints(node, topic, callback, names=None, fields=()):
     (``names``, ``fields``) the node expects decode on the fast path, any other JointState
     through the general decoder. Undecodable bytes are counted and logged, never passed on.
     """
-    decode = JointStateLayout(names, fields).decode if names else wire_decode
+    decode = JointStateLayout(names, fields).decode
 
     def on_bytes(data):
         try:
