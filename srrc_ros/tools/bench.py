@@ -36,7 +36,7 @@ SIZES = {
              'mc_variants': 1000, 'mc_duration': 40.0, 'recorder_rates': [500, 1000, 2000, 4000],
              'recorder_topics': 6, 'recorder_seconds': 5.0},
     'smoke': {'echo_samples': 300, 'lockstep_duration': 0.3, 'rounds': 1,
-              'realtime_duration': 2.0, 'realtime_echo_duration': 1.0, 'sim_duration': 0.2,
+              'realtime_duration': 3.0, 'realtime_echo_duration': 1.0, 'sim_duration': 0.2,
               'mc_variants': 20, 'mc_duration': 0.2, 'recorder_rates': [200],
               'recorder_topics': 2, 'recorder_seconds': 1.0},
 }
