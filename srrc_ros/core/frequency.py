@@ -67,6 +67,26 @@ def _loop_matrix(s, plant_rig, nominal_rig, design, feedback, delay, closed):
     return A
 
 
+def _responses(shape, x_closed, x_open, w_l, w_m, t_m):
+    """
+    The named transfer functions from the solved loop.
+
+    ``x_closed[..., 0]`` answers omega_ref, ``x_closed[..., 1]`` T_L and ``x_open[..., 0]``
+    T_M'; ``w_l``, ``w_m``, ``t_m`` index omega_L, omega_M and T_M among the unknowns.
+    """
+    def shaped(values):
+        return values.reshape(shape)
+
+    return {
+        'omega_L/omega_ref': shaped(x_closed[:, w_l, 0]),
+        'omega_M/omega_ref': shaped(x_closed[:, w_m, 0]),
+        'T_M/omega_ref': shaped(x_closed[:, t_m, 0]),
+        'omega_L/T_L': shaped(x_closed[:, w_l, 1]),
+        'omega_L/T_M_ref': shaped(x_open[:, w_l, 0]),
+        'omega_M/T_M_ref': shaped(x_open[:, w_m, 0]),
+    }
+
+
 def loop_response(omega, plant_rig, nominal_rig, design, feedback='motor', delay=0.0):
     """
     Closed-loop and open-loop frequency responses of Fig. 4 at ``omega`` [rad/s, > 0].
@@ -99,17 +119,7 @@ def loop_response(omega, plant_rig, nominal_rig, design, feedback='motor', delay
     rhs_open[:, 5, 0] = 1.0
     x_open = np.linalg.solve(open_loop, rhs_open)
 
-    def shaped(values):
-        return values.reshape(omega.shape)
-
-    return {
-        'omega_L/omega_ref': shaped(x_closed[:, _W_L, 0]),
-        'omega_M/omega_ref': shaped(x_closed[:, _W_M, 0]),
-        'T_M/omega_ref': shaped(x_closed[:, _T_M, 0]),
-        'omega_L/T_L': shaped(x_closed[:, _W_L, 1]),
-        'omega_L/T_M_ref': shaped(x_open[:, _W_L, 0]),
-        'omega_M/T_M_ref': shaped(x_open[:, _W_M, 0]),
-    }
+    return _responses(omega.shape, x_closed, x_open, _W_L, _W_M, _T_M)
 
 
 def zoh_plant(plant_rig, T_s):
@@ -188,14 +198,4 @@ def sampled_loop_response(omega, plant_rig, nominal_rig, design, feedback='motor
     rhs_open[:, 7, 0] = 1.0
     x_open = np.linalg.solve(open_loop, rhs_open)
 
-    def shaped(values):
-        return values.reshape(omega.shape)
-
-    return {
-        'omega_L/omega_ref': shaped(x_closed[:, w_l, 0]),
-        'omega_M/omega_ref': shaped(x_closed[:, w_m, 0]),
-        'T_M/omega_ref': shaped(x_closed[:, t_m, 0]),
-        'omega_L/T_L': shaped(x_closed[:, w_l, 1]),
-        'omega_L/T_M_ref': shaped(x_open[:, w_l, 0]),
-        'omega_M/T_M_ref': shaped(x_open[:, w_m, 0]),
-    }
+    return _responses(omega.shape, x_closed, x_open, w_l, w_m, t_m)
