@@ -145,7 +145,6 @@ class Recorder(Node):
             description='run at this nice value or lower priority: the recorder yields the '
                         'CPU to the control loop and its queues absorb the delay',
             read_only=True, integer_range=[IntegerRange(from_value=0, to_value=19, step=1)]))
-        set_niceness(self.get_parameter('niceness').value)
         bag_path = self.get_parameter('bag_path').value
         if not bag_path:
             stamp = datetime.datetime.now().strftime('%Y_%m_%d-%H_%M_%S')
@@ -391,6 +390,9 @@ def main(args=None):
     signal.signal(signal.SIGTERM, on_signal)
     try:
         node = Recorder()
+        # A process property, so set here and not by the node: a Recorder built inside
+        # another process must not slow that process's other nodes down.
+        set_niceness(node.get_parameter('niceness').value)
         if node.get_parameter('executor').value == 'events':
             from rclpy.experimental import EventsExecutor
             executor = EventsExecutor()

@@ -283,11 +283,10 @@ def node_classes():
     from srrc_ros.nodes.disturbance_injector import DisturbanceInjectorNode
     from srrc_ros.nodes.disturbance_observer import DisturbanceObserverNode
     from srrc_ros.nodes.drive import DriveNode
-    from srrc_ros.nodes.recorder import Recorder
     from srrc_ros.nodes.speed_controller import SpeedControllerNode
     return {'drive': DriveNode, 'disturbance_observer': DisturbanceObserverNode,
             'speed_controller': SpeedControllerNode,
-            'disturbance_injector': DisturbanceInjectorNode, 'recorder': Recorder}
+            'disturbance_injector': DisturbanceInjectorNode}
 
 
 def main(argv=None):
