@@ -54,6 +54,8 @@ def parse_args(argv=None):
     parser.add_argument('--echo-samples', type=int)
     parser.add_argument('--lockstep-duration', type=float, help='rig time per lockstep run [s]')
     parser.add_argument('--realtime-duration', type=float, help='real-time run length [s]')
+    parser.add_argument('--realtime-echo-duration', type=float,
+                        help='length of the 1 kHz echo floor beside each real-time run [s]')
     parser.add_argument('--mc-variants', type=int)
     parser.add_argument('--mc-duration', type=float, help='rig time per variant [s]')
     parser.add_argument('--sim-duration', type=float, help='scalar simulate / plain loop [s]')
