@@ -10,6 +10,7 @@ from dataclasses import dataclass, fields
 import gc
 import math
 import os
+import signal
 import sys
 import time
 
@@ -31,6 +32,7 @@ from rclpy.exceptions import (
 )
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
@@ -437,17 +439,28 @@ def make_executor():
 
 def run(node_factory, args=None):
     """
-    Jazzy main() shape: init, build the node, spin until it is done or Ctrl-C, clean up.
+    Jazzy main() shape: init, build the node, spin until it is done or stopped, clean up.
 
     ``node_factory()`` builds the node, which has a ``done`` Future and an ``exit_code``
     (see SrrcNode). Invalid configuration is reported in one line naming the bad parameter,
-    with exit code 2.
+    with exit code 2. SIGINT / SIGTERM finish the node from this thread (``on_stop_signals``),
+    then it is closed (a drive applies zero torque) and destroyed.
     """
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
+    stopped = []
+
+    def stop():
+        stopped.append(True)
+        if node is not None:
+            node.finish(node.exit_code)
+
+    on_stop_signals(stop)
     code = 0
     try:
         node = node_factory()
+        if stopped:
+            return node.exit_code
         executor = make_executor()
         executor.add_node(node)
         with settled_heap():
@@ -457,7 +470,7 @@ def run(node_factory, args=None):
             InvalidParameterValueException) as error:
         print(f'[ERROR] invalid configuration: {error}', file=sys.stderr)
         code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         code = getattr(node, 'exit_code', 0)
     finally:
         if node is not None:
@@ -465,6 +478,18 @@ def run(node_factory, args=None):
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def on_stop_signals(callback):
+    """
+    Call ``callback()`` on SIGINT and SIGTERM, in the main thread, instead of rclpy's handler.
+
+    rclpy's own handler shuts the context down from its signal thread while the executor is
+    still spinning in this one; a node stopped that way was seen to hang in its teardown
+    until killed. Handled here, stopping and teardown run in one thread, in order.
+    """
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: callback())
 
 
 @contextlib.contextmanager
@@ -487,7 +512,7 @@ def settled_heap():
 
 def spin_until_done(executor, done):
     """
-    Spin until the future ``done`` completes or the context shuts down (Ctrl-C, SIGTERM).
+    Spin until the future ``done`` completes or the context shuts down.
 
     Spins in bounded slices: rclpy 7.1's unbounded spin_until_future_complete was seen to
     busy-wait at half a core and to miss SIGINT.

@@ -52,7 +52,6 @@ the bag properly (summary + ``metadata.yaml``).
 import datetime
 import json
 import os
-import signal
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -68,7 +67,7 @@ from sensor_msgs.msg import JointState
 
 from srrc_ros.bag import schemas
 from srrc_ros.bag.writer import BagWriter, package_version
-from srrc_ros.nodes.common import settled_heap
+from srrc_ros.nodes.common import on_stop_signals, settled_heap
 
 DEFAULT_TOPICS = (
     'joint_states', 'speed_reference', 'torque_reference', 'motor_torque_command',
@@ -382,12 +381,7 @@ def main(args=None):
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     stop = {'flag': False}
-
-    def on_signal(signum, frame):
-        stop['flag'] = True
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    on_stop_signals(lambda: stop.update(flag=True))
     try:
         node = Recorder()
         # A process property, so set here and not by the node: a Recorder built inside
