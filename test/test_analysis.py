@@ -58,8 +58,8 @@ def test_headline_metrics_of_a_run_and_of_a_simulation_agree(simulated):
                                                   and math.isnan(from_sim[key])), key
     design = experiment.control.design(experiment.rig)
     ref, dist = experiment.reference, experiment.disturbance
-    assert metrics.headline_settle_s(design.omega_a, ref.start, dist.start) == min(
-        metrics.HEADLINE_SETTLE_OMEGA_A / design.omega_a, 0.5 * (dist.start - ref.start))
+    assert metrics.settle_delay_s(design.omega_a, ref.start, dist.start) == min(
+        metrics.SETTLE_OMEGA_A / design.omega_a, 0.5 * (dist.start - ref.start))
 
 
 def test_report_cells_and_tables():
@@ -85,3 +85,19 @@ def test_plots_share_one_setup(tmp_path):
     assert isinstance(path, str) and path.endswith('line.png')
     assert not plt.fignum_exists(fig.number)
     assert (tmp_path / 'line.png').read_bytes()[:4] == b'\x89PNG'
+
+
+def test_per_step_analysis_and_headline_metrics_share_their_windows(simulated):
+    """One window rule: the detected steps of analyze_run give the headline numbers."""
+    experiment, _, run = simulated
+    headline = metrics.run_headline_metrics(experiment, run)
+    analysed = metrics.analyze_run(run)
+    [command], [load] = analysed['reference_steps'], analysed['load_steps']
+    assert command['t_step_s'] == pytest.approx(experiment.reference.start, abs=1e-9)
+    assert command['residual_vibration_omega_L'] == pytest.approx(
+        headline['residual_omega_L'], rel=1e-12)
+    assert load['residual_vibration_omega_L'] == pytest.approx(
+        headline['residual_after_load'], rel=1e-12)
+    assert analysed['T_M_hf_rms'] == pytest.approx(headline['T_M_hf_rms'], rel=1e-12)
+    assert analysed['T_M_hf_cutoff_hz'] == pytest.approx(
+        experiment.control.design(experiment.rig).omega_r0 / (2 * math.pi))

@@ -14,6 +14,7 @@ from srrc_ros.analysis import plots as analysis_plots
 from srrc_ros.analysis import report
 from srrc_ros.bag.writer import BagWriter
 from srrc_ros.core import metrics
+from srrc_ros.core.design import resonance
 from srrc_ros.tools import analyze
 
 T_S = 1e-3
@@ -87,9 +88,13 @@ def test_analyze_step_run(step_bag, tmp_path):
                     100 * math.exp(-0.4 * math.pi / math.sqrt(1 - 0.16)), rtol=2e-3)
     [load_step] = result['load_steps']
     assert_allclose(load_step['omega_L']['dip'], -1.5, rtol=1e-2)
-    assert_allclose(result['T_M_hf_rms'], metrics.high_frequency_rms(sig['t'], sig['T_M'], 100.0),
+    omega_r0 = resonance(RIG['rig.J_M0'], RIG['rig.J_L'], RIG['rig.K_s'])  # default cutoff
+    assert_allclose(result['T_M_hf_cutoff_hz'], omega_r0 / (2 * math.pi))
+    assert_allclose(result['T_M_hf_rms'],
+                    metrics.high_frequency_rms(sig['t'], sig['T_M'], omega_r0 / (2 * math.pi)),
                     rtol=1e-6)
-    assert_allclose(result['T_M_hf_rms'], 0.05 / math.sqrt(2), rtol=0.1)
+    above_100_hz = analyze.analyze_bag(path, hf_cutoff=100.0)['T_M_hf_rms']
+    assert_allclose(above_100_hz, 0.05 / math.sqrt(2), rtol=0.1)  # the 200 Hz ripple alone
     assert result['time_in_saturation_s'] == 0.0
     plots = analysis_plots.plot_runs({'a': result, 'b': result}, tmp_path / 'plots')
     assert all(p.endswith('.png') for p in plots)

@@ -4,23 +4,18 @@ Metrics of a :class:`~srrc_ros.analysis.loading.Run`: what srrc-analyze and srrc
 The formulas are ``srrc_ros.core.metrics``; this module picks the windows
 and the signals they are applied to.
 
-Two views of a run, each with one set of windows:
+Two views of a run, with one set of window rules (:func:`settle_delay_s`,
+:func:`hf_cutoff_hz`):
 
+- a step's residual-vibration window starts ``SETTLE_OMEGA_A / omega_a`` after the step (at
+  most half-way to the next event; half-way when omega_a is unknown) and ends at the next
+  event; the high-frequency torque is the RMS of T_M above ``omega_r0`` (100 Hz when the rig
+  is unknown; at most 0.45 of the sample rate).
 - :func:`headline_metrics`, the headline numbers of a command-step-then-load-step run (the
-  demo's tables, claims and Monte Carlo studies). Events are the configured ones (the
-  reference's and the disturbance's ``start``); windows scale with the rig: the settling /
-  residual-vibration window starts ``HEADLINE_SETTLE_OMEGA_A / omega_a`` after a step (at most
-  half-way to the next event) and ends at the next event; the high-frequency torque is the
-  RMS of T_M above ``omega_r0`` (at most 0.45 of the sample rate); the load dip's recovery
-  band is 2 % of the reference step.
-- :func:`analyze_run`, the per-step analysis of any recorded run, configuration unknown
-  (srrc-analyze). Events are detected in the signals (:func:`find_events`); a step's window
-  ends at the next event; residual vibration is measured from the settling time (2 % band)
-  of that step (half-way to the next event when it never settles); the high-frequency torque
-  is the RMS of T_M above ``hf_cutoff_hz`` (100 Hz by default). :func:`summary_row` is its
-  one-line digest.
-
-Both report the same core formulas; they differ only where the configuration is known.
+  demo's tables, claims and studies), takes the configured events (the reference's and the
+  disturbance's ``start``); the load dip's recovery band is 2 % of the reference step.
+- :func:`analyze_run`, the per-step analysis of any recorded run (srrc-analyze), detects the
+  events in the signals (:func:`find_events`). :func:`summary_row` is its one-line digest.
 """
 
 import math
@@ -33,10 +28,11 @@ from srrc_ros import graph
 from srrc_ros.analysis.loading import bag_parameters, Run
 from srrc_ros.core import metrics
 from srrc_ros.core.config import ControlSettings
-from srrc_ros.core.design import speed_response
+from srrc_ros.core.design import anti_resonance, resonance, speed_response
 from srrc_ros.core.rig import RigParams
 
-HEADLINE_SETTLE_OMEGA_A = 10.0  # headline windows start this many 1/omega_a after a step
+SETTLE_OMEGA_A = 10.0  # residual-vibration windows start this many 1/omega_a after a step
+DEFAULT_HF_CUTOFF_HZ = 100.0  # high-frequency torque cutoff when omega_r0 is unknown
 MSEQUENCE_MIN_SWITCHES = 20
 LEVELS = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
 # Diagnostic counters by kind: a key counts for the first kind one of whose words it has.
@@ -194,7 +190,7 @@ def _designed_T_q(params: dict, p: dict) -> float:
         return float(settings.design(RigParams.from_dict(rig_fields)).T_q)
     except (ValueError, TypeError, KeyError, AttributeError):
         if all(math.isfinite(p[k]) for k in ('omega_q_ratio', 'K_s', 'J_L')):
-            return 1.0 / (p['omega_q_ratio'] * math.sqrt(p['K_s'] / p['J_L']))
+            return 1.0 / (p['omega_q_ratio'] * anti_resonance(p['J_L'], p['K_s']))
         return math.nan
 
 
@@ -253,13 +249,15 @@ def find_events(t, x, before: float = 0.0, rel_jump: float = 0.05,
     return steps
 
 
-def analyze_run(run: Run, hf_cutoff_hz: float = 100.0, band: float = 0.02) -> dict:
+def analyze_run(run: Run, hf_cutoff: Optional[float] = None, band: float = 0.02) -> dict:
     """Compute the metrics of one run (:func:`load_run` or :func:`run_from_simulation`).
 
     Events are the reference steps (in ``omega_ref``) and the load steps (in the load torque
     command); each step's settling / recovery window ends at the next event (or the end of
-    the run). T_M is the motor torque command (after the limiter; the joint_states effort,
-    which lags it by one period, when no command was recorded).
+    the run), windows as in the module docstring; ``hf_cutoff`` [Hz] overrides the
+    high-frequency torque's cutoff (still at most 0.45 of the sample rate). T_M is the motor
+    torque command (after the limiter; the joint_states effort, which lags it by one period,
+    when no command was recorded).
 
     :returns: a JSON-able dict.
     """
@@ -271,6 +269,9 @@ def analyze_run(run: Run, hf_cutoff_hz: float = 100.0, band: float = 0.02) -> di
            'time_base': run.time_base, 'missing': dict(run.missing),
            'reference_steps': [], 'load_steps': []}
     shaft = p['K_s'] * (run.theta_M - run.theta_L) if math.isfinite(p['K_s']) else None
+    known = all(math.isfinite(p[k]) and p[k] > 0 for k in ('J_M0', 'J_L', 'K_s'))
+    omega_a = anti_resonance(p['J_L'], p['K_s']) if known else math.nan
+    omega_r0 = resonance(p['J_M0'], p['J_L'], p['K_s']) if known else math.nan
     t_m = run.T_M if all_finite(run.T_M) else run.T_M_applied
     t_l = run.T_L if all_finite(run.T_L) else run.T_L_applied
     ref_mseq = is_msequence(run.omega_ref, params, 'reference')
@@ -297,8 +298,7 @@ def analyze_run(run: Run, hf_cutoff_hz: float = 100.0, band: float = 0.02) -> di
             y = run[key]
             y0 = baseline(y, t_step, float(y[0]) if t_step <= t[0] else r0)
             entry[key] = metrics.step_metrics(t, y, y0, r1, t_step, band, t_end=end)
-        settle = entry['omega_L']['settling_time_s']
-        t_settled = t_step + (settle if math.isfinite(settle) else 0.5 * (end - t_step))
+        t_settled = t_step + settle_delay_s(omega_a, t_step, end)
         window = max(0.0, end - t_settled)
         entry['residual_vibration_omega_L'] = metrics.residual_vibration(
             t, run.omega_L, t_settled, window)
@@ -309,15 +309,16 @@ def analyze_run(run: Run, hf_cutoff_hz: float = 100.0, band: float = 0.02) -> di
         end = next_event(t_step)
         entry = {'t_step_s': t_step, 't_end_s': end, 'from': d0, 'to': d1}
         entry['omega_L'] = metrics.disturbance_dip(t, run.omega_L, t_step, t_end=end)
-        rec = entry['omega_L']['recovery_time_s']
-        t_settled = t_step + (rec if math.isfinite(rec) else 0.5 * (end - t_step))
+        t_settled = t_step + settle_delay_s(omega_a, t_step, end)
         entry['residual_vibration_omega_L'] = metrics.residual_vibration(
             t, run.omega_L, t_settled, max(0.0, end - t_settled))
         out['load_steps'].append(entry)
-    fs = 1.0 / out['sample_period_s']
-    out['T_M_hf_rms'] = (metrics.high_frequency_rms(t, t_m, min(hf_cutoff_hz, 0.45 * fs))
+    T_s = out['sample_period_s']
+    cutoff = (hf_cutoff_hz(omega_r0, T_s) if hf_cutoff is None
+              else hf_cutoff_hz(2 * math.pi * hf_cutoff, T_s))
+    out['T_M_hf_rms'] = (metrics.high_frequency_rms(t, t_m, cutoff)
                          if all_finite(t_m) and t.size > 30 else math.nan)
-    out['T_M_hf_cutoff_hz'] = min(hf_cutoff_hz, 0.45 * fs)
+    out['T_M_hf_cutoff_hz'] = cutoff
     out['time_in_saturation_s'] = (metrics.time_in_saturation(t, t_m, p['T_M_max'])
                                    if all_finite(t_m) else math.nan)
     out['events'] = run_events(run)
@@ -392,28 +393,36 @@ def run_events(run: Run) -> dict:
     return out
 
 
-def headline_settle_s(omega_a: float, t_ref: float, t_load: float) -> float:
+def settle_delay_s(omega_a: float, t_step: float, t_next: float) -> float:
     """
-    Delay [s] after a step at which the headline residual-vibration window starts.
+    Delay [s] after a step at ``t_step`` at which its residual-vibration window starts.
 
-    ``HEADLINE_SETTLE_OMEGA_A / omega_a`` (``omega_a`` [rad/s]), at most half the time from
-    the command step at ``t_ref`` to the load step at ``t_load`` [s]; used after both steps.
+    ``SETTLE_OMEGA_A / omega_a`` (``omega_a`` [rad/s]), at most half the time to the next
+    event at ``t_next`` [s]; half of it when ``omega_a`` is unknown (NaN).
     """
-    return min(HEADLINE_SETTLE_OMEGA_A / omega_a, 0.5 * (t_load - t_ref))
+    half = 0.5 * (t_next - t_step)
+    return min(SETTLE_OMEGA_A / omega_a, half) if math.isfinite(omega_a) else half
+
+
+def hf_cutoff_hz(omega_r0: float, T_s: float) -> float:
+    """
+    Cutoff [Hz] of the high-frequency torque: ``omega_r0`` [rad/s] in Hz (DEFAULT_HF_CUTOFF_HZ
+    when unknown), at most 0.45 of the sample rate ``1/T_s`` [s].
+    """
+    cutoff = omega_r0 / (2 * math.pi) if math.isfinite(omega_r0) else DEFAULT_HF_CUTOFF_HZ
+    return min(cutoff, 0.45 / T_s)
 
 
 def headline_metrics(experiment, t, omega_ref, omega_L, T_M, shaft) -> dict:
     """
     Headline metrics of a command-step-then-load-step run, from the configured event times.
 
-    Windows (module docstring) scale with the rig: residual vibration is measured from
-    ``HEADLINE_SETTLE_OMEGA_A/omega_a`` after a step to the next event; high-frequency torque
-    is the content of T_M above omega_r0. ``t`` [s], speeds [rad/s], torques [N m].
+    Windows as in the module docstring. ``t`` [s], speeds [rad/s], torques [N m].
     """
     design = experiment.control.design(experiment.rig)
     ref, dist = experiment.reference, experiment.disturbance
     t_ref, t_load = ref.start, dist.start if dist.type != 'none' else t[-1]
-    settle = headline_settle_s(design.omega_a, t_ref, t_load)
+    settle = settle_delay_s(design.omega_a, t_ref, t_load)
     target = ref.offset + ref.amplitude
     command = metrics.step_metrics(t, omega_L, ref.offset, target, t_ref, t_end=t_load)
     out = {
@@ -426,15 +435,16 @@ def headline_metrics(experiment, t, omega_ref, omega_L, T_M, shaft) -> dict:
         'residual_shaft_torque': metrics.residual_vibration(
             t, shaft, t_ref + settle, max(0.0, t_load - t_ref - settle)),
         'T_M_hf_rms': metrics.high_frequency_rms(
-            t, T_M, min(design.omega_r0 / (2 * math.pi), 0.45 / experiment.rig.T_s)),
+            t, T_M, hf_cutoff_hz(design.omega_r0, experiment.rig.T_s)),
         'saturated_s': metrics.time_in_saturation(t, T_M, experiment.rig.T_M_max),
     }
     if dist.type != 'none' and t_load < t[-1]:
         dip = metrics.disturbance_dip(t, omega_L, t_load, baseline=target,
                                       band_abs=0.02 * abs(ref.amplitude or 1.0))
+        after = settle_delay_s(design.omega_a, t_load, t[-1])
         out.update(dip=dip['dip'], recovery_time_s=dip['recovery_time_s'],
                    residual_after_load=metrics.residual_vibration(
-                       t, omega_L, t_load + settle, max(0.0, t[-1] - t_load - settle)))
+                       t, omega_L, t_load + after, max(0.0, t[-1] - t_load - after)))
     return out
 
 

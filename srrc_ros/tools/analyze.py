@@ -5,7 +5,7 @@
 Per bag (a "run"): step metrics of ω_L and ω_M for each reference step (rise time, overshoot,
 settling time, steady-state error), disturbance dip and recovery of ω_L for each load-torque
 step, residual vibration of ω_L and of the shaft torque T_s ≈ K_s·(θ_M − θ_L) after settling,
-high-frequency content of T_M (RMS above ``--hf-cutoff``), time in saturation of T_M, and,
+high-frequency content of T_M (RMS above ω_r0 or ``--hf-cutoff``), time in saturation of T_M, and,
 when the run carried an M-sequence, the frequency responses ω_L/ω_ref and ω_L/T_L (or
 ω_L/T_M' — eq. 10 — when the excitation entered the torque reference) with the analytic eq. 10
 overlaid from the rig and control parameters stored in the bag.
@@ -75,8 +75,9 @@ def main(argv: Optional[list] = None) -> int:
     parser.add_argument('bags', nargs='+', help='bag directories or .mcap files')
     parser.add_argument('--json', action='store_true', help='print metrics as JSON')
     parser.add_argument('--plots', metavar='DIR', help='write plots into DIR')
-    parser.add_argument('--hf-cutoff', type=float, default=100.0,
-                        help='cutoff of the T_M high-frequency RMS, Hz')
+    parser.add_argument('--hf-cutoff', type=float, default=None, metavar='HZ',
+                        help='cutoff of the T_M high-frequency RMS [Hz] '
+                             '(default: omega_r0 of the stored rig, else 100)')
     args = parser.parse_args(argv)
     results = {}
     for index, path in enumerate(args.bags, 1):
@@ -84,7 +85,7 @@ def main(argv: Optional[list] = None) -> int:
         while name in results:
             name += "'"
         progress = Progress(f'[{index}/{len(args.bags)}] {name}')
-        results[name] = analyze_bag(path, progress=progress, hf_cutoff_hz=args.hf_cutoff)
+        results[name] = analyze_bag(path, progress=progress, hf_cutoff=args.hf_cutoff)
         source = results[name]['params'].get('design_source')
         if source == DESIGN_SOURCE_DERIVED:
             print(f'{name}: no design topic recorded: design {source}', file=sys.stderr)

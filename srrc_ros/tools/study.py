@@ -31,7 +31,7 @@ import time
 import numpy as np
 
 from srrc_ros.analysis import plots, report
-from srrc_ros.analysis.metrics import headline_settle_s
+from srrc_ros.analysis.metrics import settle_delay_s
 from srrc_ros.core import metrics
 from srrc_ros.core.config import load_experiment
 from srrc_ros.core.design import anti_resonance, inertia_ratio, optimal_observer_time_constant
@@ -194,7 +194,7 @@ def variant_metrics(setup, K, ratio):
         target = ref.offset + ref.amplitude
         band = BAND * abs(ref.amplitude)
         t_ref, t_load = ref.start, dist.start
-        settle = headline_settle_s(design.omega_a, t_ref, t_load)
+        settle = settle_delay_s(design.omega_a, t_ref, t_load)
         end = setup.overload_start + setup.overload_duration
         omega = frequency_grid(experiment)
         out = {name: np.empty(v) for name in METRICS}
