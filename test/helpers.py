@@ -3,6 +3,8 @@
 Plain functions, usable without fixtures; ``conftest.py`` wraps them in fixtures that clean up.
 """
 
+from dataclasses import dataclass
+import ipaddress
 import os
 from pathlib import Path
 import signal
@@ -139,3 +141,97 @@ def rosbags_deserialize(anyreader, raw, msgtype):
         msgdef = store.get_msgdef(msgtype)
         msg, pos = msgdef.deserialize_cdr_le(raw[4:], 0, msgdef.cls, store)
         return msg, len(raw) - 4 - pos
+
+
+# -- /proc: process trees and the sockets they hold ---------------------------------------------
+
+SOCKET_TABLES = ('tcp', 'tcp6', 'udp', 'udp6', 'udplite', 'udplite6')
+TCP_LISTEN = '0A'  # /proc/net/tcp state of a listening socket
+
+
+def process_tree(root):
+    """``root`` followed by every process below it now (parents read from /proc/*/stat)."""
+    children = {}
+    for entry in Path('/proc').iterdir():
+        if entry.name.isdigit():
+            try:
+                ppid = int((entry / 'stat').read_text().rsplit(')', 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(ppid, []).append(int(entry.name))
+    found, todo = [], [root]
+    while todo:
+        pid = todo.pop()
+        found.append(pid)
+        todo.extend(children.get(pid, []))
+    return found
+
+
+def is_alive(pid):
+    """True while ``pid`` exists and is not a zombie."""
+    try:
+        return Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
+def proc_net_address(hex_address):
+    """A /proc/net/{tcp,udp}{,6} ``ADDR:PORT`` (host-order 32-bit words) -> (ip, port)."""
+    host, port = hex_address.split(':')
+    raw = bytes.fromhex(host)
+    raw = b''.join(raw[i:i + 4][::-1] for i in range(0, len(raw), 4))
+    return ipaddress.ip_address(raw), int(port, 16)
+
+
+def is_loopback(ip):
+    """127.0.0.0/8, ::1 or an IPv4-mapped loopback address."""
+    mapped = getattr(ip, 'ipv4_mapped', None)
+    return (mapped or ip).is_loopback
+
+
+def socket_inodes(pid):
+    """The inodes (strings) of the sockets ``pid`` holds open; empty when it is gone."""
+    inodes = set()
+    try:
+        fds = list(Path(f'/proc/{pid}/fd').iterdir())
+    except OSError:
+        return inodes
+    for fd in fds:
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith('socket:['):
+            inodes.add(target[8:-1])
+    return inodes
+
+
+@dataclass(frozen=True)
+class Socket:
+    """One socket a process holds: its /proc/net table, local and remote address, state."""
+
+    pid: int
+    table: str
+    ip: object
+    port: int
+    remote_ip: object
+    state: str
+
+
+def sockets_of(pids, tables=SOCKET_TABLES):
+    """The :class:`Socket` entries of ``tables`` that the processes ``pids`` hold."""
+    found = []
+    for pid in pids:
+        inodes = socket_inodes(pid)
+        for table in tables if inodes else ():
+            try:
+                lines = Path(f'/proc/{pid}/net/{table}').read_text().splitlines()[1:]
+            except OSError:
+                continue
+            for line in lines:
+                fields = line.split()
+                if fields[9] in inodes:
+                    ip, port = proc_net_address(fields[1])
+                    found.append(Socket(pid, table, ip, port,
+                                        proc_net_address(fields[2])[0], fields[3]))
+    return found

@@ -4,19 +4,20 @@
 are found through its file descriptors (``socket:[inode]``) and matched against those tables.
 """
 
-import ipaddress
-import os
 from pathlib import Path
-import re
 import socket
 import subprocess
 import sys
 import time
 
 from helpers import (
+    is_loopback,
     make_ros_env,
     process_output,
+    process_tree,
     REPO_ROOT,
+    socket_inodes,
+    sockets_of,
     start_command,
     stop_process,
     wait_for_output,
@@ -74,67 +75,13 @@ rclpy.try_shutdown()
 """
 
 
-def _decode_address(hex_addr):
-    """Decode a /proc/net/udp{,6} local address (host-order 32-bit words) into an IP object."""
-    raw = bytes.fromhex(hex_addr)
-    raw = b''.join(raw[i:i + 4][::-1] for i in range(0, len(raw), 4))
-    return ipaddress.ip_address(raw)
-
-
-def _is_loopback(addr):
-    mapped = getattr(addr, 'ipv4_mapped', None)
-    return (mapped or addr).is_loopback
-
-
-def _descendants(pid):
-    """Return pid and all its descendants (a launcher's nodes count too)."""
-    pids, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        pids.append(p)
-        for task in Path(f'/proc/{p}/task').glob('*'):
-            try:
-                todo.extend(int(c) for c in (task / 'children').read_text().split())
-            except OSError:
-                pass
-    return pids
-
-
-def _socket_inodes(pid):
-    inodes = set()
-    for fd in Path(f'/proc/{pid}/fd').iterdir():
-        try:
-            m = re.fullmatch(r'socket:\[(\d+)\]', os.readlink(fd))
-        except OSError:
-            continue
-        if m:
-            inodes.add(int(m.group(1)))
-    return inodes
-
-
 def udp_sockets(pid):
-    """Return (table, address, port, owner pid) for each UDP socket owned by pid's tree."""
-    found = []
-    for p in _descendants(pid):
-        try:
-            inodes = _socket_inodes(p)
-        except OSError:
-            continue
-        for table in UDP_TABLES:
-            try:
-                lines = Path(f'/proc/{p}/net/{table}').read_text().splitlines()[1:]
-            except OSError:
-                continue
-            for line in lines:
-                fields = line.split()
-                if int(fields[9]) in inodes:
-                    hex_addr, hex_port = fields[1].split(':')
-                    found.append((table, _decode_address(hex_addr), int(hex_port, 16), p))
-    return found
+    """The UDP sockets (helpers.Socket) held by ``pid``'s tree (a launcher's nodes count too)."""
+    return sockets_of(process_tree(pid), UDP_TABLES)
 
 
 def non_loopback(sockets):
-    return [s for s in sockets if not _is_loopback(s[1])]
+    return [s for s in sockets if not is_loopback(s.ip)]
 
 
 def _observe(proc, seconds=1.5, interval=0.25):
@@ -148,13 +95,7 @@ def _observe(proc, seconds=1.5, interval=0.25):
 
 
 def _total_sockets(pid):
-    total = 0
-    for p in _descendants(pid):
-        try:
-            total += len(_socket_inodes(p))
-        except OSError:
-            pass
-    return total
+    return sum(len(socket_inodes(p)) for p in process_tree(pid))
 
 
 def _drive_node_available(env):

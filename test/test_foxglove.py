@@ -7,7 +7,6 @@ payloads are decoded with rosbags' own CDR decoder, independent of rclpy and of 
 """
 
 import asyncio
-import ipaddress
 import json
 import os
 from pathlib import Path
@@ -16,7 +15,18 @@ import socket
 import struct
 import time
 
-from helpers import process_output, REPO_ROOT, run_module, start_module, stop_process
+from helpers import (
+    is_alive,
+    is_loopback,
+    process_output,
+    process_tree,
+    REPO_ROOT,
+    run_module,
+    sockets_of,
+    start_module,
+    stop_process,
+    TCP_LISTEN,
+)
 import pytest
 from rosbags.typesys import get_typestore, Stores
 import websockets
@@ -132,67 +142,12 @@ def wait_port(proc, timeout=60.0):
     raise AssertionError(f'no listening line within {timeout} s:\n{process_output(proc)}')
 
 
-def descendants(pid):
-    """Pids of every live descendant of ``pid`` (from /proc)."""
-    children = {}
-    for entry in Path('/proc').iterdir():
-        if entry.name.isdigit():
-            try:
-                ppid = int((entry / 'stat').read_text().rsplit(')', 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-            children.setdefault(ppid, []).append(int(entry.name))
-    found, todo = [], [pid]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            found.append(child)
-            todo.append(child)
-    return found
-
-
 def cmdline(pid):
     """The command line of ``pid`` as one string ('' when gone)."""
     try:
         return Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode()
     except OSError:
         return ''
-
-
-def alive(pid):
-    """True while ``pid`` exists and is no zombie."""
-    try:
-        return Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0] != 'Z'
-    except OSError:
-        return False
-
-
-def proc_address(hex_address):
-    """A /proc/net/tcp{,6} ``ADDR:PORT`` as ``(ip_address, port)``."""
-    address, port = hex_address.split(':')
-    raw = bytes.fromhex(address)
-    raw = b''.join(raw[i:i + 4][::-1] for i in range(0, len(raw), 4))
-    return ipaddress.ip_address(raw), int(port, 16)
-
-
-def tcp_sockets(pid):
-    """``[(local ip, local port, remote ip, state)]`` of the TCP sockets ``pid`` holds."""
-    inodes = set()
-    for fd in Path(f'/proc/{pid}/fd').iterdir():
-        try:
-            target = os.readlink(fd)
-        except OSError:
-            continue
-        if target.startswith('socket:['):
-            inodes.add(target[8:-1])
-    found = []
-    for table in ('tcp', 'tcp6'):
-        for line in Path(f'/proc/{pid}/net/{table}').read_text().splitlines()[1:]:
-            fields = line.split()
-            if fields[9] in inodes:
-                local, port = proc_address(fields[1])
-                remote, _ = proc_address(fields[2])
-                found.append((local, port, remote, fields[3]))
-    return found
 
 
 def niceness(pid):
@@ -227,11 +182,11 @@ def test_live_rig_channels_rate_parameters_and_hostile_clients():
     started = []
     try:
         port = wait_port(rig)
-        bridges = [p for p in descendants(rig.pid)
+        bridges = [p for p in process_tree(rig.pid)[1:]
                    if 'srrc_ros.nodes.foxglove_bridge' in cmdline(p)]
-        assert len(bridges) == 1, [cmdline(p) for p in descendants(rig.pid)]
+        assert len(bridges) == 1, [cmdline(p) for p in process_tree(rig.pid)[1:]]
         bridge = bridges[0]
-        started = [rig.pid, *descendants(rig.pid)]
+        started = [rig.pid, *process_tree(rig.pid)[1:]]
         run(live_session(port, lambda: check_bridge_process(bridge, port)))
         assert rig.wait(timeout=60) == 0, process_output(rig)
         output = process_output(rig)
@@ -242,18 +197,18 @@ def test_live_rig_channels_rate_parameters_and_hostile_clients():
         stop_process(rig)
         rig.log_path.unlink(missing_ok=True)
     time.sleep(0.5)
-    assert not [p for p in started if alive(p)], [cmdline(p) for p in started if alive(p)]
+    assert not [p for p in started if is_alive(p)], [cmdline(p) for p in started if is_alive(p)]
 
 
 def check_bridge_process(pid, port):
     """Its own process at niceness 10 on every thread; TCP only on loopback, listening."""
     assert niceness(pid) >= 10
-    sockets = tcp_sockets(pid)
-    assert any(state == '0A' and p == port for _, p, _, state in sockets), sockets
-    assert any(state == '01' for *_, state in sockets), sockets  # the client's connection
-    for local, _, remote, state in sockets:
-        assert local.is_loopback, sockets
-        assert state == '0A' or remote.is_loopback, sockets
+    sockets = sockets_of([pid], ('tcp', 'tcp6'))
+    assert any(s.state == TCP_LISTEN and s.port == port for s in sockets), sockets
+    assert any(s.state == '01' for s in sockets), sockets  # the client's connection
+    for s in sockets:
+        assert is_loopback(s.ip), sockets
+        assert s.state == TCP_LISTEN or is_loopback(s.remote_ip), sockets
 
 
 async def live_session(port, check_process):

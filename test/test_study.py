@@ -7,7 +7,6 @@ loopback only; afterwards none of those processes may be left.
 """
 
 import dataclasses
-import ipaddress
 import json
 import math
 import os
@@ -18,7 +17,7 @@ import subprocess
 import sys
 import time
 
-from helpers import REPO_ROOT
+from helpers import is_alive, is_loopback, process_tree, REPO_ROOT, sockets_of, TCP_LISTEN
 import numpy as np
 import pytest
 import yaml
@@ -30,99 +29,23 @@ from srrc_ros.core.simulation import monte_carlo_rigs, simulate
 from srrc_ros.tools import study
 
 PARAMS = REPO_ROOT / 'config' / 'table1_slow_rrc.yaml'
-TCP_LISTEN = '0A'
-TABLES = ('tcp', 'tcp6', 'udp', 'udp6')
 
 
-# -- /proc helpers -----------------------------------------------------------------------------
-
-def children_map():
-    """``{ppid: [pid, ...]}`` of every process now."""
-    tree = {}
-    for entry in Path('/proc').iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / 'stat').read_text()
-        except OSError:
-            continue
-        ppid = int(stat.rsplit(')', 1)[1].split()[1])
-        tree.setdefault(ppid, []).append(int(entry.name))
-    return tree
-
-
-def descendants(root):
-    """``root`` and every process below it."""
-    tree, found, stack = children_map(), [], [root]
-    while stack:
-        pid = stack.pop()
-        found.append(pid)
-        stack.extend(tree.get(pid, []))
-    return found
-
-
-def decode(hex_address):
-    """A /proc/net/{tcp,udp}{,6} local address -> (ip_address, port)."""
-    host, port = hex_address.split(':')
-    raw = bytes.fromhex(host)
-    raw = b''.join(raw[i:i + 4][::-1] for i in range(0, len(raw), 4))
-    return ipaddress.ip_address(raw), int(port, 16)
-
-
-def socket_table():
-    """``{inode: (table, ip, port, state)}`` of this network namespace."""
-    sockets = {}
-    for table in TABLES:
-        try:
-            lines = Path(f'/proc/net/{table}').read_text().splitlines()[1:]
-        except OSError:
-            continue
-        for line in lines:
-            fields = line.split()
-            ip, port = decode(fields[1])
-            sockets[fields[9]] = (table, ip, port, fields[3])
-    return sockets
-
-
-def sockets_of(pids):
-    """Listening TCP and bound UDP sockets of ``pids``: ``[(pid, name, table, ip, port)]``."""
-    table = socket_table()
+def listening_sockets(pids):
+    """``[(process name, helpers.Socket)]``: the bound UDP and listening TCP sockets of pids."""
     found = []
-    for pid in pids:
-        try:
-            name = Path(f'/proc/{pid}/comm').read_text().strip()
-            fds = list(Path(f'/proc/{pid}/fd').iterdir())
-        except OSError:
-            continue
-        for fd in fds:
+    for s in sockets_of(pids):
+        if s.table.startswith('udp') or s.state == TCP_LISTEN:
             try:
-                target = os.readlink(fd)
+                found.append((Path(f'/proc/{s.pid}/comm').read_text().strip(), s))
             except OSError:
                 continue
-            if target.startswith('socket:['):
-                entry = table.get(target[8:-1])
-                if entry and (entry[0].startswith('udp') or entry[3] == TCP_LISTEN):
-                    found.append((pid, name, entry[0], entry[1], entry[2]))
     return found
-
-
-def is_loopback(ip):
-    """127.0.0.0/8, ::1 or an IPv4-mapped loopback address."""
-    mapped = getattr(ip, 'ipv4_mapped', None)
-    return ip.is_loopback or (mapped is not None and mapped.is_loopback)
 
 
 def alive(pids):
     """The ``pids`` that still exist (zombies count as gone)."""
-    left = []
-    for pid in pids:
-        try:
-            state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
-        except OSError:
-            continue
-        if state != 'Z':
-            left.append(pid)
-    return left
+    return [pid for pid in pids if is_alive(pid)]
 
 
 def run_study(*args, kill_after_lines=None, timeout=240.0):
@@ -141,9 +64,9 @@ def run_study(*args, kill_after_lines=None, timeout=240.0):
     deadline = time.monotonic() + timeout
     try:
         while proc.poll() is None and time.monotonic() < deadline:
-            tree = descendants(proc.pid)
+            tree = process_tree(proc.pid)
             pids.update(tree)
-            sockets.update(sockets_of(tree))
+            sockets.update(listening_sockets(tree))
             if kill_after_lines is not None:
                 results = out / study.RESULTS
                 lines = results.read_text().count('\n') if results.exists() else 0
@@ -263,9 +186,9 @@ def test_smoke_outputs_choice_and_parameter_file(smoke):
 @pytest.mark.slow
 def test_ray_listens_on_loopback_only(smoke):
     assert smoke['code'] == 0, smoke['stderr']
-    names = {name for _, name, _, _, _ in smoke['sockets']}
+    names = {name for name, _ in smoke['sockets']}
     assert 'gcs_server' in names and 'raylet' in names, smoke['sockets']  # sockets were seen
-    outside = [s for s in smoke['sockets'] if not is_loopback(s[3])]
+    outside = [s for _, s in smoke['sockets'] if not is_loopback(s.ip)]
     assert not outside, f'Ray listens beyond loopback: {outside}'
 
 
@@ -344,7 +267,7 @@ def test_an_interrupted_study_resumes_where_it_stopped(tmp_path):
     ('--variants', '0', '>= 1'),
 ])
 def test_bad_grid_input_is_one_line_and_exit_2(tmp_path, capsys, option, value, says):
-    before = set(descendants(os.getpid()))
+    before = set(process_tree(os.getpid()))
     code = study.main(['--params', str(PARAMS), '--smoke', '--out', str(tmp_path / 'o'),
                        f'{option}={value}'])
     err = capsys.readouterr().err
@@ -352,7 +275,7 @@ def test_bad_grid_input_is_one_line_and_exit_2(tmp_path, capsys, option, value, 
     lines = err.strip().splitlines()
     assert len(lines) == 1 and option in lines[0] and says in lines[0], err
     assert 'Traceback' not in err
-    assert set(descendants(os.getpid())) <= before  # no Ray was started
+    assert set(process_tree(os.getpid())) <= before  # no Ray was started
 
 
 def test_a_resume_with_other_settings_is_refused(tmp_path, capsys):

@@ -406,8 +406,10 @@ def settle_delay_s(omega_a: float, t_step: float, t_next: float) -> float:
 
 def hf_cutoff_hz(omega_r0: float, T_s: float) -> float:
     """
-    Cutoff [Hz] of the high-frequency torque: ``omega_r0`` [rad/s] in Hz (DEFAULT_HF_CUTOFF_HZ
-    when unknown), at most 0.45 of the sample rate ``1/T_s`` [s].
+    Cutoff [Hz] of the high-frequency torque for a rig's ``omega_r0`` [rad/s].
+
+    ``omega_r0`` in Hz (DEFAULT_HF_CUTOFF_HZ when NaN), at most 0.45 of the sample rate
+    ``1/T_s`` [s].
     """
     cutoff = omega_r0 / (2 * math.pi) if math.isfinite(omega_r0) else DEFAULT_HF_CUTOFF_HZ
     return min(cutoff, 0.45 / T_s)
