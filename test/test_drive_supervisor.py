@@ -146,16 +146,33 @@ def test_overspeed_trips_where_the_plant_reaches_the_limit(tmp_path, start_modul
     assert limit < value < limit + 0.5
 
 
-def test_time_at_the_torque_limit_trips_and_reset_releases(tmp_path, start_module_process):
+def trip_onsets(probe):
+    """Stamps at which the applied motor command turns to zero torque (age -1) again."""
+    applied = probe.applied()
+    onsets, previous = [], None
+    for t in sorted(applied):
+        age = applied[t].position[0]
+        if age == -1 and previous is not None and previous >= 0:
+            onsets.append(t)
+        previous = age
+    return onsets
+
+
+def test_time_at_the_torque_limit_trips_reset_releases_and_a_lasting_cause_trips_again(
+        tmp_path, start_module_process):
     # Motor saturated against an equal load torque (T_L > 0 brakes the load): the rig
-    # stalls, at the limit for good.
-    path, rig = drive_params(tmp_path, duration=1.2)
+    # stalls, at the limit for good, so after the reset the limit's full time runs again.
+    path, rig = drive_params(tmp_path, duration=2.0)
     T_max = rig['T_M_max']
     probe = Commander(lambda k: (10.0, T_max))
     limit = SupervisorLimits.defaults(RigParams.from_dict(rig)).max_torque_time
     try:
         proc = start_module_process('srrc_ros.nodes.drive', '--ros-args', '-r', '__ns:=/rig',
                                     '--params-file', path)
+        assert probe.spin_until(lambda: probe.messages['/rig/applied_command'], timeout=60), (
+            helpers.process_output(proc)[-3000:])
+        early = probe.reset()  # nothing has tripped yet: refused, the loop goes on
+        assert not early.success and 'nothing to reset' in early.message, early.message
         assert probe.spin_until(lambda: first_trip(probe)[0] is not None, timeout=60), (
             helpers.process_output(proc)[-3000:])
         probe.paused = True  # lockstep: the drive waits while the service is called
@@ -174,12 +191,19 @@ def test_time_at_the_torque_limit_trips_and_reset_releases(tmp_path, start_modul
     finally:
         probe.close()
     out = helpers.process_output(proc)
-    assert proc.returncode == 1, out[-2000:]  # a trip happened, even though it was reset
-    applied = probe.applied()
-    after = [applied[t] for t in sorted(applied) if t > t_trip + 2_000_000]
-    assert after and all(m.effort[0] == T_max for m in after)  # drives back in control
-    assert all(m.position[0] == 1.0 for m in after)
+    assert proc.returncode == 1, out[-2000:]
     assert 'supervisor reset' in out
+    onsets = trip_onsets(probe)
+    assert len(onsets) == 2 and onsets[0] == t_trip, onsets
+    # The cause lasted: the time at the limit counted again from the reset (a sample or two
+    # after the trip, the loop having waited for the service) and tripped a second time.
+    assert limit * 1e9 <= onsets[1] - t_trip <= limit * 1e9 + 5_000_000, onsets
+    applied = probe.applied()
+    between = [applied[t] for t in sorted(applied) if t_trip + 2_000_000 < t < onsets[1]]
+    assert between and all(m.effort[0] == T_max and m.position[0] == 1.0 for m in between)
+    after = [applied[t] for t in sorted(applied) if t >= onsets[1]]
+    assert after and all(tuple(m.effort) == (0.0, 0.0) for m in after)
+    assert out.count('latched until ~/reset') == 2, out[-3000:]  # each trip logged once
 
 
 def test_shaft_twist_trips_at_the_set_limit(tmp_path, start_module_process):
