@@ -38,10 +38,10 @@ def test_pacer_waits_beyond_the_window_and_releases_on_timeout():
     pacer = RecorderPacer(window=200, timeout_ns=NS_PER_S)
     assert not pacer.blocked(200, 0)  # recorded -1: samples 0..200 may go out
     assert pacer.blocked(201, 0)
-    pacer.progress(0, 10)
+    pacer.progress(0, 10, 201)
     assert not pacer.blocked(201, 20)
     assert pacer.blocked(202, 30)
-    pacer.progress(100, 500_000_000)  # progress during a wait restarts its timeout
+    pacer.progress(100, 500_000_000, 201)  # progress during a wait restarts its timeout
     assert pacer.blocked(302, 600_000_000) and not pacer.overdue(1_400_000_000)
     assert pacer.overdue(1_500_000_000)
     pacer.release()
@@ -51,14 +51,24 @@ def test_pacer_waits_beyond_the_window_and_releases_on_timeout():
 
 def test_pacer_final_sample_waits_for_the_whole_run():
     pacer = RecorderPacer(window=200, timeout_ns=NS_PER_S)
-    pacer.progress(950, 0)
+    pacer.progress(950, 0, 1000)
     assert not pacer.blocked(1001, 0)
     assert pacer.blocked(1001, 0, final=True)  # sample 1000 is not written yet
-    pacer.progress(1000, 1)
+    pacer.progress(1000, 1, 1000)
     assert not pacer.blocked(1001, 2, final=True)
-    pacer.progress(None, 3)  # the recorder stopped recording: never wait again
+    pacer.progress(None, 3, 1000)  # the recorder stopped recording: never wait again
     assert not pacer.blocked(5000, 4, final=True)
     assert not RecorderPacer(window=0, timeout_ns=1).blocked(10**6, 0)
+
+
+def test_pacer_ignores_progress_beyond_what_the_drive_has_sent():
+    # A foreign publisher on recorder_progress claiming the whole run is written must not
+    # let the drive outrun the real recorder.
+    pacer = RecorderPacer(window=200, timeout_ns=NS_PER_S)
+    assert not pacer.progress(10**6, 0, published=300)
+    assert pacer.recorded == -1 and pacer.blocked(301, 0)
+    assert pacer.progress(300, 1, published=300) and not pacer.blocked(301, 2)
+    assert not pacer.progress(301, 3, published=300) and pacer.recorded == 300
 
 
 # --- detection: srrc-bag info on a bag with samples removed ---------------------------------
@@ -158,10 +168,33 @@ def stall_recorder(rig, seconds):
     return pid
 
 
-def run_rig(tmp_path, params, stall_s, burners=0):
+# A foreign publisher on /rig/recorder_progress claiming, at 1 kHz, that 1000 s of samples
+# are written (what a stale or rogue recorder might send).
+ROGUE_PROGRESS = r"""
+import time
+import rclpy
+from rosgraph_msgs.msg import Clock
+from srrc_ros import graph
+rclpy.init()
+node = rclpy.create_node('rogue_progress')
+topic = graph.TOPICS[graph.RECORDER_PROGRESS]
+publisher = node.create_publisher(Clock, '/rig/' + topic.name, topic.qos.profile())
+claim = Clock()
+claim.clock.sec = 1000
+print('ready', flush=True)
+while True:
+    publisher.publish(claim)
+    time.sleep(0.001)
+"""
+
+
+def run_rig(tmp_path, params, stall_s, burners=0, rogue_progress=False):
     """srrc-rig --bag with the recorder stalled mid-run; returns (bag, output)."""
     bag = tmp_path / 'bag'
     procs = [subprocess.Popen([sys.executable, '-c', BURNER]) for _ in range(burners)]
+    if rogue_progress:
+        procs.append(helpers.start_command([sys.executable, '-c', ROGUE_PROGRESS],
+                                           env=helpers.make_ros_env()))
     try:
         rig = helpers.start_module('srrc_ros.tools.rig', '--params', CONFIG /
                                    'table1_fast_rrc.yaml', '--params', params, '--bag', bag,
@@ -177,6 +210,8 @@ def run_rig(tmp_path, params, stall_s, burners=0):
         for proc in procs:
             proc.kill()
             proc.wait()
+            if hasattr(proc, 'log_path'):
+                proc.log_path.unlink(missing_ok=True)
     assert rig.returncode == 0, out
     return bag, out
 
@@ -189,10 +224,13 @@ def sample_stamps(bag, topic):
 @pytest.mark.ros
 @pytest.mark.slow
 def test_a_stalled_recorder_on_a_loaded_machine_loses_nothing(tmp_path):
+    # Hostile on top: a foreign recorder_progress publisher claims everything is written.
     duration = 5.0
-    bag_dir, out = run_rig(tmp_path, params_file(tmp_path, duration), stall_s=2.0, burners=2)
+    bag_dir, out = run_rig(tmp_path, params_file(tmp_path, duration), stall_s=2.0, burners=2,
+                           rogue_progress=True)
     n = int(round(duration * NS_PER_S / PERIOD_NS)) + 1
     assert f'run finished after {n} samples' in out
+    assert '2 publishers on /rig/recorder_progress' in out, out  # flagged by the drive
     # The drive stopped for the stalled recorder: 2 s at >= 300 samples/s is > 1000 queued.
     assert 'waiting for the recorder (' in out, out
     assert 'wrote nothing' not in out, out

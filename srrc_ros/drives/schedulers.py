@@ -164,15 +164,23 @@ class RecorderPacer:
         self.waiting_since_ns = None  # start of the current wait, or last progress in it
         self.waits = 0  # samples that had to wait, for diagnostics
 
-    def progress(self, index, now_ns: int) -> None:
-        """File a progress report: ``index`` written (None: the recorder stopped, release)."""
+    def progress(self, index, now_ns: int, published: int) -> bool:
+        """
+        File a progress report: ``index`` written (None: the recorder stopped, release).
+
+        ``published`` is the newest sample index the drive has sent. A report beyond it
+        cannot come from a recorder (a foreign publisher's); it is ignored: returns False.
+        """
         if index is None:
             self.released = True
-            return
+            return True
+        if index > published:
+            return False
         if index > self.recorded:
             self.recorded = index
             if self.waiting_since_ns is not None:
                 self.waiting_since_ns = now_ns
+        return True
 
     def blocked(self, k: int, now_ns: int, final: bool = False) -> bool:
         """

@@ -64,6 +64,7 @@ from srrc_ros.drives.schedulers import (
 )
 from srrc_ros.graph import LOAD, MOTOR
 from srrc_ros.nodes.diagnostics import LoopDiagnostics
+from srrc_ros.nodes.graph_check import watch_publishers
 from srrc_ros.nodes.parameters import (
     current,
     declare,
@@ -214,6 +215,7 @@ class DriveNode(LifecycleNode, SrrcNode):
                 topic = graph.TOPICS[graph.RECORDER_PROGRESS]
                 self.progress_subscription = self.create_subscription(
                     ClockMessage, topic.name, self.on_recorder_progress, topic.qos.profile())
+                watch_publishers(self, topic.name)  # one recorder (nodes/graph_check.py)
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
@@ -525,7 +527,8 @@ class DriveNode(LifecycleNode, SrrcNode):
             return
         stamp = msg.clock.sec * NS_PER_S + msg.clock.nanosec
         index = None if msg.clock.sec >= RECORDER_STOPPED_SEC else stamp // self.period_ns
-        self.pacer.progress(index, time.monotonic_ns())
+        if not self.pacer.progress(index, time.monotonic_ns(), self.k):
+            self.diagnostics.count('implausible recorder progress')
         if self.paced and self.started and self.loop_timers:
             self.pace(time.monotonic_ns())
 
