@@ -169,7 +169,7 @@ def replay_into_observer(start_module_process, bag, params, namespace, extra=())
             '--lockstep', topic,
             '--topics', '/rig/joint_states', '/rig/torque_reference', '/clock',
             '--remap', f'/rig/joint_states:={namespace}/joint_states',
-            f'/rig/torque_reference:={namespace}/torque_reference')
+            f'/rig/torque_reference:={namespace}/torque_reference', '/rig/clock:=/clock')
         assert probe.spin_until(lambda: replayer.poll() is not None, 60)
         assert replayer.returncode == 0, helpers.process_output(replayer)
         assert 'published' in helpers.process_output(replayer)
