@@ -41,7 +41,7 @@ DDS_ENV = {
 DDS_ENV_UNSET = ('ROS_LOCALHOST_ONLY',)
 
 
-def fastdds_profile_path():
+def fastdds_profile_path() -> 'Path':  # noqa: F821 - pathlib.Path, imported in the function
     """Return the path of config/fastdds_shm.xml: repo checkout, or colcon/pip install share/."""
     from pathlib import Path
 
@@ -54,7 +54,7 @@ def fastdds_profile_path():
     raise FileNotFoundError(f'{FASTDDS_PROFILE} not found above {here}')
 
 
-def dds_env(environ=None):
+def dds_env(environ=None) -> dict:
     """Return a copy of ``environ`` (default os.environ) with DDS confined to this machine.
 
     Sets FASTRTPS_DEFAULT_PROFILES_FILE and DDS_ENV, removes DDS_ENV_UNSET. Launchers pass
@@ -70,7 +70,7 @@ def dds_env(environ=None):
     return env
 
 
-def confine_this_process():
+def confine_this_process() -> None:
     """Apply :func:`dds_env` to this process's own environment (call before rclpy.init)."""
     import os
 

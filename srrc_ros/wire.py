@@ -40,7 +40,7 @@ class JointSample(NamedTuple):
     effort: tuple
 
 
-def decode(data):
+def decode(data) -> JointSample:
     """
     Decode any little-endian CDR JointState into a ``JointSample``.
 
@@ -87,7 +87,7 @@ class JointStateLayout:
     ``decode`` for any other JointState. Frame id is empty; padding is zero.
     """
 
-    def __init__(self, names, fields):
+    def __init__(self, names, fields) -> None:
         unknown = set(fields) - set(FIELDS)
         if unknown:
             raise ValueError(f'JointState has no field {sorted(unknown)}')
@@ -123,7 +123,7 @@ class JointStateLayout:
         self.size = self.struct.size
         self.single = joints == 1
 
-    def encode(self, stamp_ns, *values):
+    def encode(self, stamp_ns, *values) -> bytes:
         """The bytes of this layout's JointState with ``stamp_ns`` and ``values``."""
         sec, nanosec = divmod(stamp_ns, NS_PER_S)
         args = [CDR_LE_HEADER, sec, nanosec]
@@ -136,7 +136,7 @@ class JointStateLayout:
         args.append(self.tail)
         return self.struct.pack(*args)
 
-    def decode(self, data):
+    def decode(self, data) -> JointSample:
         """Decode a JointState: the fast path for this layout, ``decode`` for any other."""
         if len(data) < self.size or data[:2] != CDR_LE_HEADER[:2]:
             return decode(data)
@@ -154,7 +154,7 @@ class JointStateLayout:
                            arrays.get('position', ()), arrays.get('velocity', ()),
                            arrays.get('effort', ()))
 
-def single_value(sample, joint, field):
+def single_value(sample, joint, field) -> float:
     """
     The value of ``field`` for ``joint`` in a decoded JointState.
 

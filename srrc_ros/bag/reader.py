@@ -39,9 +39,19 @@ import dataclasses
 import json
 import os
 import struct
+from typing import Any, Callable, Iterator
 
 from mcap.exceptions import McapError
-from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
+from mcap.records import (
+    Channel,
+    Chunk,
+    DataEnd,
+    Footer,
+    McapRecord,
+    Message,
+    Metadata,
+    Schema,
+)
 from mcap.stream_reader import breakup_chunk, StreamReader
 import numpy as np
 import yaml
@@ -81,7 +91,7 @@ class RawMessage:
     sequence: int = 0
 
 
-def as_joint_sample(msg):
+def as_joint_sample(msg) -> JointSample:
     """A JointState message object (from rclpy or mcap_ros2) as a ``wire.JointSample``."""
     stamp = msg.header.stamp
     return JointSample(stamp.sec * NS_PER_S + stamp.nanosec, msg.header.frame_id,
@@ -89,7 +99,7 @@ def as_joint_sample(msg):
                        tuple(msg.effort))
 
 
-def find_mcap(path):
+def find_mcap(path) -> str:
     """Return the MCAP file of a bag directory (via ``metadata.yaml`` or ``*.mcap``) or file."""
     path = os.fspath(path)
     if os.path.isfile(path):
@@ -107,14 +117,14 @@ def find_mcap(path):
     return os.path.join(path, candidates[0])
 
 
-def check_magic(mcap_path):
+def check_magic(mcap_path) -> None:
     """Raise ``ValueError`` unless the file starts with the MCAP magic."""
     with open(mcap_path, 'rb') as stream:
         if stream.read(8) != b'\x89MCAP0\r\n':
             raise ValueError(f'{mcap_path}: not an MCAP file (no MCAP magic at its start)')
 
 
-def iter_records(mcap_path):
+def iter_records(mcap_path) -> Iterator[McapRecord]:
     """Yield the data-section records (schemas, channels, messages, metadata) of a file.
 
     Chunks are decompressed one at a time; reading stops silently at the first incomplete
@@ -166,7 +176,7 @@ class Bag:
     :ivar complete: whether the file ended with a proper data end / footer.
     """
 
-    def __init__(self, path, decoder='auto'):
+    def __init__(self, path, decoder='auto') -> None:
         if decoder not in ('auto', 'rclpy', 'mcap_ros2'):
             raise ValueError(f"decoder must be 'auto', 'rclpy' or 'mcap_ros2', got {decoder!r}")
         self.decoder_kind = decoder
@@ -230,13 +240,13 @@ class Bag:
             self.params[node] = values
 
     @property
-    def duration_s(self):
+    def duration_s(self) -> float:
         """Span of the log times, s."""
         if self.start_ns is None:
             return 0.0
         return (self.end_ns - self.start_ns) * 1e-9
 
-    def param(self, name, default=None, node=None):
+    def param(self, name, default=None, node=None) -> Any:
         """Return parameter ``name`` (e.g. ``'rig.K_s'``) of ``node`` or of the first node with it.
 
         Node names are tried in sorted order; ``node`` may be a fully-qualified name or a
@@ -249,14 +259,14 @@ class Bag:
                 return self.params[fqn][name]
         return default
 
-    def raw_messages(self, topics=None):
+    def raw_messages(self, topics=None) -> list:
         """Return the recorded messages (``RawMessage``) in file order, optionally filtered."""
         if topics is None:
             return list(self._messages)
         wanted = set(topics)
         return [m for m in self._messages if m.topic in wanted]
 
-    def decoder(self, topic):
+    def decoder(self, topic) -> Callable[[bytes], Any]:
         """Return a function ``bytes -> message object`` for ``topic`` (see module docstring)."""
         if topic not in self._decoders and self.decoder_kind in ('auto', 'rclpy'):
             try:
@@ -278,13 +288,13 @@ class Bag:
             self._decoders[topic] = decoder
         return self._decoders[topic]
 
-    def messages(self, topic):
+    def messages(self, topic) -> list:
         """Return ``[(log_time_ns, publish_time_ns, decoded message)]`` of one topic."""
         decode = self.decoder(topic)
         return [(m.log_time_ns, m.publish_time_ns, decode(m.data))
                 for m in self._messages if m.topic == topic]
 
-    def joint_states(self, topic):
+    def joint_states(self, topic) -> dict:
         """Return one JointState topic as numpy arrays (empty dict if the topic is absent).
 
         :returns: ``{'stamp': (N,) s, 'stamp_ns': (N,) int64 ns, 'log_time': (N,) s,
@@ -322,7 +332,7 @@ class Bag:
                     out[field][i, :len(values)] = values
         return out
 
-    def resolve(self, topic):
+    def resolve(self, topic) -> str | None:
         """Return the recorded topic matching ``topic`` exactly or by its last name segments."""
         if topic in self.topics:
             return topic
@@ -331,7 +341,7 @@ class Bag:
         return matches[0] if matches else None
 
 
-def decode_string(data):
+def decode_string(data) -> str:
     """The text of a CDR-serialized ``std_msgs/msg/String`` (little- or big-endian).
 
     :raises ValueError: the bytes are not one.
@@ -345,7 +355,7 @@ def decode_string(data):
     return data[8:8 + size - 1].decode('utf-8')
 
 
-def stamp_ns(data):
+def stamp_ns(data) -> int:
     """The header stamp [ns] of CDR-serialized stamped message bytes (JointState, Header).
 
     :raises ValueError: the bytes are too short to hold one.
@@ -366,7 +376,7 @@ class SampleGrid:
     the first recorded one count too; None (realtime) starts the grid at the first stamp.
     """
 
-    def __init__(self, period_ns, origin_ns=None):
+    def __init__(self, period_ns, origin_ns=None) -> None:
         self.period_ns = int(period_ns)
         self.origin_ns = origin_ns
         self.first_ns = None
@@ -375,7 +385,7 @@ class SampleGrid:
         self.missing = 0
         self.first_gap_ns = None  # stamp of the first missing sample
 
-    def add(self, stamp_ns):
+    def add(self, stamp_ns) -> int:
         """File one stamp [ns]; return the number of samples missing just before it."""
         if self.last_ns is None:
             self.first_ns = stamp_ns
@@ -397,12 +407,12 @@ class SampleGrid:
         return lost
 
     @property
-    def samples(self):
+    def samples(self) -> int:
         """Samples of the grid from its start to the newest stamp."""
         return self.recorded + self.missing
 
     @property
-    def first_gap_s(self):
+    def first_gap_s(self) -> float | None:
         """Time of the first missing sample from the grid's start [s] (None: no gap)."""
         if self.first_gap_ns is None:
             return None
@@ -410,7 +420,7 @@ class SampleGrid:
         return (self.first_gap_ns - start) * 1e-9
 
 
-def drive_params(bag, topic):
+def drive_params(bag, topic) -> dict | None:
     """The parameters of the drive in ``topic``'s namespace (any drive's if none there)."""
     namespace = topic.rsplit('/', 1)[0]
     own = f'{namespace}/{DRIVE_NODE}'
@@ -422,7 +432,7 @@ def drive_params(bag, topic):
     return None
 
 
-def sample_gaps(bag, topic=JOINT_STATES_TOPIC):
+def sample_gaps(bag, topic=JOINT_STATES_TOPIC) -> dict:
     """
     Samples missing from ``topic`` (``joint_states``), from its stamps and the drive's T_s.
 
@@ -454,12 +464,12 @@ def sample_gaps(bag, topic=JOINT_STATES_TOPIC):
             'first_gap_s': grid.first_gap_s}
 
 
-def names_node(source, fqn):
+def names_node(source, fqn) -> bool:
     """Whether ``source`` (a design's ``node``: a name or a fully-qualified name) is ``fqn``."""
     return source == fqn or source == fqn.rsplit('/', 1)[-1]
 
 
-def latched_sources(bag, topic):
+def latched_sources(bag, topic) -> list:
     """Nodes named by the JSON objects on a latched topic (their ``node`` key), in order."""
     names = []
     for message in bag.raw_messages([topic]):
@@ -472,7 +482,7 @@ def latched_sources(bag, topic):
     return names
 
 
-def explanation(bag):
+def explanation(bag) -> dict:
     """Check that the bag explains itself; returns ``{'checked', 'missing': [...], ...}``.
 
     ``missing`` lists what the recorder expected and the bag lacks: ``params:<node>`` for a
@@ -505,12 +515,12 @@ def explanation(bag):
     return {'checked': True, 'missing': missing, 'nodes': nodes, 'latched': seen}
 
 
-def read_bag(path, decoder='auto'):
+def read_bag(path, decoder='auto') -> Bag:
     """Read a bag directory or ``.mcap`` file; returns a :class:`Bag`."""
     return Bag(path, decoder)
 
 
-def info(path):
+def info(path) -> dict:
     """Summarize a bag: ``{'path', 'complete', 'duration_s', 'message_count', 'topics': {...}}``.
 
     Per topic: type, count and mean rate over the topic's own span, Hz. ``samples``: the
@@ -545,7 +555,7 @@ def info(path):
     }
 
 
-def recover(path, out_dir=None, in_place=False):
+def recover(path, out_dir=None, in_place=False) -> 'str | os.PathLike':
     """Rewrite a (possibly truncated) bag into a valid bag directory; returns its path.
 
     Every complete chunk of the input is copied: schemas, channels (with their metadata),

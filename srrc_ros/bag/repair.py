@@ -67,7 +67,7 @@ class Scan:
     end_ns: int = None
 
     @property
-    def message_count(self):
+    def message_count(self) -> int:
         """Messages in the complete chunks."""
         return sum(self.counts.values())
 
@@ -82,7 +82,7 @@ def _note_message(result, channel_id, log_time):
     result.end_ns = log_time if result.end_ns is None else max(result.end_ns, log_time)
 
 
-def scan(path):
+def scan(path) -> Scan:
     """Walk an MCAP file's data section; returns a :class:`Scan` (never raises on a cut file).
 
     :raises RepairError: the file does not start with the MCAP magic.
@@ -206,7 +206,7 @@ def _footer_only_bytes():
     return builder.end() + MAGIC
 
 
-def seal(path, extra_metadata=None):
+def seal(path, extra_metadata=None) -> Scan:
     """Make a cut-off MCAP file whole in place; returns the :class:`Scan` of what it kept.
 
     A finished file is left alone. ``extra_metadata`` (``{name: dict[str, str]}``, e.g. the

@@ -29,7 +29,7 @@ INFINITE_SEC = 9223372036
 INFINITE_NSEC = 854775807
 
 
-def split_type_name(type_name):
+def split_type_name(type_name) -> tuple:
     """Split ``pkg/msg/Type`` or ``pkg/Type`` into ``(pkg, namespace, Type)``."""
     match = TYPE_NAME_RE.match(type_name)
     if match is None:
@@ -38,7 +38,7 @@ def split_type_name(type_name):
     return match.group(1), namespace, match.group(3)
 
 
-def full_type_name(type_name):
+def full_type_name(type_name) -> str:
     """Return the canonical ``pkg/msg/Type`` form of ``type_name``."""
     pkg, namespace, name = split_type_name(type_name)
     return f'{pkg}/{namespace}/{name}'
@@ -67,7 +67,7 @@ def _share_candidates(pkg):
 
 
 @functools.lru_cache(maxsize=None)
-def interface_file(type_name, extension='.msg'):
+def interface_file(type_name, extension='.msg') -> str:
     """Return the path of the interface file of ``type_name`` (e.g. ``.msg`` or ``.json``)."""
     pkg, namespace, name = split_type_name(type_name)
     for share in _share_candidates(pkg):
@@ -78,13 +78,13 @@ def interface_file(type_name, extension='.msg'):
 
 
 @functools.lru_cache(maxsize=None)
-def msg_text(type_name):
+def msg_text(type_name) -> str:
     """Return the raw ``.msg`` file text of ``type_name``."""
     with open(interface_file(type_name), encoding='utf-8') as stream:
         return stream.read()
 
 
-def msg_dependencies(text, package):
+def msg_dependencies(text, package) -> list:
     """Return the sorted set of non-primitive field type names in a ``.msg`` text.
 
     Bare names (``Foo``) are qualified with ``package`` (``package/Foo``); qualified names are
@@ -100,7 +100,7 @@ def msg_dependencies(text, package):
 
 
 @functools.lru_cache(maxsize=None)
-def msg_definition(type_name):
+def msg_definition(type_name) -> str:
     """Assemble the complete ``ros2msg`` schema text of ``type_name`` (e.g. sensor_msgs/msg/X).
 
     :returns: the text, UTF-8 ``str``; encode it for the MCAP schema record.
@@ -122,7 +122,7 @@ def msg_definition(type_name):
 
 
 @functools.lru_cache(maxsize=None)
-def type_hash(type_name):
+def type_hash(type_name) -> str:
     """Return the RIHS01 type hash string of ``type_name`` ('' if unknown).
 
     Read from ``share/<pkg>/msg/<Type>.json`` (``type_hashes``), which is what rosidl generated
@@ -141,7 +141,7 @@ def type_hash(type_name):
     return ''
 
 
-def import_message_class(type_name):
+def import_message_class(type_name) -> type:
     """Import and return the Python message class of ``pkg/msg/Type``."""
     import importlib
     pkg, namespace, name = split_type_name(type_name)
@@ -178,7 +178,7 @@ def _enum_name(value, table):
     return table.get(int(value), 'unknown')
 
 
-def qos_to_dict(qos):
+def qos_to_dict(qos) -> dict:
     """Convert an rclpy ``QoSProfile`` (or a dict) to rosbag2 v9's QoS mapping (string enums)."""
     if isinstance(qos, dict):
         return dict(qos)
@@ -195,7 +195,7 @@ def qos_to_dict(qos):
     }
 
 
-def default_qos_dict(depth=1000):
+def default_qos_dict(depth=1000) -> dict:
     """Return the QoS this suite's 1 kHz topics use: reliable, volatile, keep_last ``depth``."""
     return {
         'history': 'keep_last', 'depth': int(depth), 'reliability': 'reliable',
@@ -206,7 +206,7 @@ def default_qos_dict(depth=1000):
     }
 
 
-def qos_yaml(profiles):
+def qos_yaml(profiles) -> str:
     """Serialize a list of QoS profiles as the ``offered_qos_profiles`` channel-metadata string."""
     dicts = [qos_to_dict(q) for q in profiles]
     if not dicts:

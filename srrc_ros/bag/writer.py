@@ -36,7 +36,7 @@ ROS_DISTRO = 'jazzy'
 MESSAGE_OVERHEAD_BYTES = 31 + 16
 
 
-def package_version():
+def package_version() -> str:
     """Return the ``srrc_ros`` version string (the package's ``__version__``)."""
     try:
         from srrc_ros import __version__
@@ -56,7 +56,7 @@ class BagWriteError(OSError):
 RESERVE_NAME = '.srrc_reserve'
 
 
-def check_bag_path(directory):
+def check_bag_path(directory) -> None:
     """Raise :class:`BagPathError` unless ``directory`` can take a new bag.
 
     It must not exist, or be an empty directory, and its nearest existing parent must be a
@@ -83,7 +83,7 @@ def check_bag_path(directory):
         raise BagPathError(f'{directory}: {parent} is not writable')
 
 
-def bagfile_information(file_name, topics, start_ns, end_ns):
+def bagfile_information(file_name, topics, start_ns, end_ns) -> dict:
     """The ``rosbag2_bagfile_information`` mapping of one MCAP file.
 
     :param topics: ``{topic: {'type', 'serialization_format', 'qos', 'hash', 'count'}}``.
@@ -119,7 +119,7 @@ def bagfile_information(file_name, topics, start_ns, end_ns):
     }
 
 
-def write_metadata_yaml(directory, info):
+def write_metadata_yaml(directory, info) -> None:
     """Write ``metadata.yaml`` atomically (a temporary file, then a rename)."""
     tmp = os.path.join(directory, 'metadata.yaml.tmp')
     try:
@@ -144,25 +144,25 @@ class CommittedFile:
     :ivar committed: bytes safely in the file.
     """
 
-    def __init__(self, path):
+    def __init__(self, path) -> None:
         self.path = path
         self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         self.committed = 0
         self.pending = bytearray()
         self.error = None
 
-    def write(self, data):
+    def write(self, data) -> int:
         """Queue ``data``; returns its length."""
         if self.error is not None:
             raise self.error
         self.pending += data
         return len(data)
 
-    def tell(self):
+    def tell(self) -> int:
         """Offset of the next byte written, as if everything queued were in the file."""
         return self.committed + len(self.pending)
 
-    def flush(self):
+    def flush(self) -> None:
         """Write everything queued; on failure cut the file back and raise ``OSError``."""
         if self.error is not None:
             raise self.error
@@ -183,20 +183,20 @@ class CommittedFile:
         self.committed += done
         self.pending.clear()
 
-    def close(self):
+    def close(self) -> None:
         """Close the file descriptor (queued bytes not flushed are dropped)."""
         if self.fd is not None:
             os.close(self.fd)
             self.fd = None
 
 
-def metadata_yaml(info):
+def metadata_yaml(info) -> str:
     """Dump a ``rosbag2_bagfile_information`` mapping as ``metadata.yaml`` text."""
     return yaml.safe_dump({'rosbag2_bagfile_information': info}, default_flow_style=False,
                           sort_keys=False)
 
 
-def scanned_information(file_name, scanned):
+def scanned_information(file_name, scanned) -> dict:
     """``bagfile_information`` of what ``repair.scan`` found in a file."""
     topics = {}
     for channel_id, channel in scanned.channels.items():
@@ -210,7 +210,7 @@ def scanned_information(file_name, scanned):
     return bagfile_information(file_name, topics, scanned.start_ns, scanned.end_ns)
 
 
-def seal_bag(mcap_path):
+def seal_bag(mcap_path) -> 'repair.Scan':  # noqa: F821 - srrc_ros.bag.repair.Scan, imported lazily
     """Seal a cut-off bag file in place (``repair.seal``) and write its ``metadata.yaml``.
 
     The ``rosbag2`` record and ``metadata.yaml`` describe what the file kept. Returns the
@@ -243,7 +243,7 @@ class BagWriter:
     """
 
     def __init__(self, directory, *, name=None, chunk_size=1024 * 1024, chunk_period_s=1.0,
-                 compression='zstd', library=None, reserve_bytes=256 * 1024):
+                 compression='zstd', library=None, reserve_bytes=256 * 1024) -> None:
         self.directory = os.path.abspath(os.fspath(directory))
         check_bag_path(self.directory)
         base = name or os.path.basename(self.directory.rstrip(os.sep)) or 'bag'
@@ -303,7 +303,7 @@ class BagWriter:
         os.close(fd)
         return path
 
-    def discard(self):
+    def discard(self) -> None:
         """Remove what this writer created (a bag that never got past its start)."""
         self.closed = True
         if self._stream is not None:
@@ -334,12 +334,12 @@ class BagWriter:
             from exc
 
     @property
-    def committed_bytes(self):
+    def committed_bytes(self) -> int:
         """Bytes of the file that are on disk as complete records."""
         return self._stream.committed
 
     def add_topic(self, topic, type_name, qos_profiles=None, type_hash=None,
-                  serialization_format='cdr', definition=None):
+                  serialization_format='cdr', definition=None) -> int:
         """Register ``topic`` of ``type_name`` (``pkg/msg/Type``); returns the channel id.
 
         :param qos_profiles: offered QoS profiles (rclpy ``QoSProfile`` or rosbag2 dicts);
@@ -369,11 +369,11 @@ class BagWriter:
             'serialization_format': serialization_format, 'count': 0}
         return channel_id
 
-    def has_topic(self, topic):
+    def has_topic(self, topic) -> bool:
         """Return whether ``topic`` is registered."""
         return topic in self._topics
 
-    def write(self, topic, data, log_time_ns, publish_time_ns=None, sequence=0):
+    def write(self, topic, data, log_time_ns, publish_time_ns=None, sequence=0) -> None:
         """Append one serialized message (``bytes``) on a registered ``topic``.
 
         :param log_time_ns: receive time, ns since the epoch of the recording clock.
@@ -402,7 +402,7 @@ class BagWriter:
                 and log_time_ns - self._chunk_start_ns >= self.chunk_period_ns)):
             self.flush()
 
-    def flush(self):
+    def flush(self) -> None:
         """Close the chunk in progress and hand everything written so far to the OS.
 
         :raises BagWriteError: the write failed; the file keeps its complete records.
@@ -414,7 +414,7 @@ class BagWriter:
         except OSError as exc:
             self._failed(exc)
 
-    def add_metadata(self, name, data):
+    def add_metadata(self, name, data) -> None:
         """Write an MCAP metadata record ``name`` holding a ``dict[str, str]``."""
         try:
             self._mcap.add_metadata(name, {str(k): str(v) for k, v in data.items()})
@@ -423,15 +423,15 @@ class BagWriter:
             self._failed(exc)
 
     @property
-    def topics(self):
+    def topics(self) -> dict:
         """Registered topics: ``{topic: {'type', 'count', 'qos', 'hash', ...}}``."""
         return self._topics
 
-    def bag_info(self):
+    def bag_info(self) -> dict:
         """Return the ``rosbag2_bagfile_information`` mapping for what was written so far."""
         return bagfile_information(self.file_name, self._topics, self.start_ns, self.end_ns)
 
-    def close(self):
+    def close(self) -> None:
         """Finish the bag: summary, ``metadata.yaml``, reserve freed; idempotent.
 
         After a failed write (``error`` set) the file is sealed in place from its complete

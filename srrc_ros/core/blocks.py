@@ -45,7 +45,7 @@ class DisturbanceObserver:
     (the shaft torque plus friction when the nominal inertia is right), in N m.
     """
 
-    def __init__(self, J_M0n, T_q, T_s):
+    def __init__(self, J_M0n, T_q, T_s) -> None:
         self.J_M0n = check_positive('J_M0n', J_M0n)
         self.T_s = check_positive('T_s', T_s)
         self.T_q = check_positive('T_q', T_q)
@@ -102,7 +102,7 @@ class ResonanceRatioControl:
     2.5 s (test/test_core_recovery.py has the matrix of overloads and plants).
     """
 
-    def __init__(self, J_M0n, J_Ln, K, T_q, T_s, torque_limit=math.inf):
+    def __init__(self, J_M0n, J_Ln, K, T_q, T_s, torque_limit=math.inf) -> None:
         self.J_Ln = check_positive('J_Ln', J_Ln)
         self.observer = DisturbanceObserver(J_M0n, T_q, T_s)
         self.torque_limit = check_non_negative('torque_limit', torque_limit, allow_inf=True)
@@ -164,7 +164,7 @@ class SpeedController:
     """
 
     def __init__(self, K_p, K_i, b, T_s, torque_limit=math.inf, applied_limit=math.inf,
-                 applied_tolerance=APPLIED_TORQUE_TOLERANCE):
+                 applied_tolerance=APPLIED_TORQUE_TOLERANCE) -> None:
         self.T_s = check_positive('T_s', T_s)
         self.torque_limit = check_non_negative('torque_limit', torque_limit, allow_inf=True)
         self.applied_limit = check_non_negative('applied_limit', applied_limit, allow_inf=True)

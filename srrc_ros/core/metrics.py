@@ -23,13 +23,13 @@ def _arrays(t, y):
     return t, y
 
 
-def sample_period(t):
+def sample_period(t) -> float:
     """Return the median sample period of ``t`` [s]."""
     t = np.asarray(t, dtype=float)
     return float(np.median(np.diff(t))) if t.size > 1 else math.nan
 
 
-def resample(t, y, fs=None):
+def resample(t, y, fs=None) -> tuple:
     """Linearly resample ``y(t)`` on a uniform grid; returns ``(t_uniform, y_uniform, fs)``.
 
     :param fs: sample rate [Hz]; default 1 / median period.
@@ -56,7 +56,7 @@ def _crossing(t, y, level, rising):
     return float(t[i - 1] + frac * (t[i] - t[i - 1]))
 
 
-def rise_time(t, y, y0, y1, t_step=0.0, low=0.1, high=0.9):
+def rise_time(t, y, y0, y1, t_step=0.0, low=0.1, high=0.9) -> float:
     """Time [s] to go from ``low`` to ``high`` of the step ``y0 -> y1`` (10-90 % by default)."""
     t, y = _arrays(t, y)
     mask = t >= t_step
@@ -67,7 +67,7 @@ def rise_time(t, y, y0, y1, t_step=0.0, low=0.1, high=0.9):
     return t_high - t_low
 
 
-def overshoot(t, y, y0, y1, t_step=0.0):
+def overshoot(t, y, y0, y1, t_step=0.0) -> float:
     """Peak overshoot [%] of the step ``y0 -> y1``: max excursion past ``y1`` / |y1 - y0|."""
     t, y = _arrays(t, y)
     size = y1 - y0
@@ -77,7 +77,7 @@ def overshoot(t, y, y0, y1, t_step=0.0):
     return float(max(peak, 0.0) / abs(size) * 100.0)
 
 
-def settling_time(t, y, y_final, band_abs, t_step=0.0):
+def settling_time(t, y, y_final, band_abs, t_step=0.0) -> float:
     """Time [s] after ``t_step`` from which ``|y - y_final| <= band_abs`` holds to the end.
 
     Linearly interpolated at the last exit from the band; NaN if the end is outside it.
@@ -95,7 +95,7 @@ def settling_time(t, y, y_final, band_abs, t_step=0.0):
     return float(t[i] + frac * (t[i + 1] - t[i]) - t_step)
 
 
-def steady_state_error(t, y, reference, window_s):
+def steady_state_error(t, y, reference, window_s) -> float:
     """Mean of ``reference - y`` over the last ``window_s`` seconds [units of y]."""
     t, y = _arrays(t, y)
     r = np.broadcast_to(np.asarray(reference, dtype=float), y.shape)
@@ -103,7 +103,7 @@ def steady_state_error(t, y, reference, window_s):
     return float(np.mean(r[mask] - y[mask]))
 
 
-def step_metrics(t, y, y0, y1, t_step=0.0, band=0.02, t_end=None, window_s=None):
+def step_metrics(t, y, y0, y1, t_step=0.0, band=0.02, t_end=None, window_s=None) -> dict:
     """Rise time, overshoot, settling time and steady-state error of one step response.
 
     :param band: settling band as a fraction of |y1 - y0| (0.02 = 2 %).
@@ -126,7 +126,7 @@ def step_metrics(t, y, y0, y1, t_step=0.0, band=0.02, t_end=None, window_s=None)
     }
 
 
-def disturbance_dip(t, y, t_step, baseline=None, band_abs=None, band=0.1, t_end=None):
+def disturbance_dip(t, y, t_step, baseline=None, band_abs=None, band=0.1, t_end=None) -> dict:
     """Largest deviation after a load step and the time to come back within a band.
 
     :param baseline: undisturbed value; default: mean of ``y`` over the 50 ms before t_step.
@@ -153,7 +153,7 @@ def disturbance_dip(t, y, t_step, baseline=None, band_abs=None, band=0.1, t_end=
     return {'dip': dip, 'dip_time_s': float(t[after][i] - t_step), 'recovery_time_s': recovery}
 
 
-def residual_vibration(t, y, t_start, window_s, detrend='linear'):
+def residual_vibration(t, y, t_start, window_s, detrend='linear') -> float:
     """RMS [units of y] of ``y`` in ``[t_start, t_start + window_s]`` after detrending.
 
     :param detrend: ``'linear'`` or ``'constant'`` (scipy.signal.detrend), removing the
@@ -166,7 +166,7 @@ def residual_vibration(t, y, t_start, window_s, detrend='linear'):
     return float(np.sqrt(np.mean(signal.detrend(y[mask], type=detrend) ** 2)))
 
 
-def high_frequency_rms(t, x, cutoff_hz, order=4, t_start=None, t_end=None):
+def high_frequency_rms(t, x, cutoff_hz, order=4, t_start=None, t_end=None) -> float:
     """RMS [units of x] of the content of ``x`` above ``cutoff_hz``.
 
     Zero-phase Butterworth high-pass (``scipy.signal.butter`` + ``sosfiltfilt``) of order
@@ -185,7 +185,7 @@ def high_frequency_rms(t, x, cutoff_hz, order=4, t_start=None, t_end=None):
     return float(np.sqrt(np.mean(hp[mask] ** 2)))
 
 
-def time_in_saturation(t, x, limit, rel_tol=1e-6):
+def time_in_saturation(t, x, limit, rel_tol=1e-6) -> float:
     """Total time [s] during which ``|x| >= limit·(1 - rel_tol)`` (sample-and-hold)."""
     t, x = _arrays(t, x)
     if not np.isfinite(limit) or t.size < 2:
@@ -194,7 +194,7 @@ def time_in_saturation(t, x, limit, rel_tol=1e-6):
     return float(np.sum(dt[np.abs(x) >= abs(limit) * (1.0 - rel_tol)]))
 
 
-def frequency_response(t, x, y, nperseg=None, fs=None):
+def frequency_response(t, x, y, nperseg=None, fs=None) -> tuple:
     """Estimate ``H(jω) = S_xy / S_xx`` from input ``x`` to output ``y`` with coherence.
 
     Welch cross/auto spectra (``scipy.signal.csd`` / ``welch``, Hann window, 50 % overlap) on
@@ -218,7 +218,7 @@ def frequency_response(t, x, y, nperseg=None, fs=None):
     return f, h, coh
 
 
-def count_levels(x, tol=1e-9):
+def count_levels(x, tol=1e-9) -> tuple:
     """Number of distinct values of ``x`` (to ``tol``) and of switches between them."""
     x = np.asarray(x, dtype=float)
     x = x[np.isfinite(x)]
@@ -229,7 +229,7 @@ def count_levels(x, tol=1e-9):
     return int(levels.size), switches
 
 
-def find_steps(t, x, min_jump, min_separation_s=0.0):
+def find_steps(t, x, min_jump, min_separation_s=0.0) -> list:
     """Times [s] and sizes of the jumps of a piecewise-constant signal ``x``.
 
     :param min_jump: smallest |Δx| between consecutive samples counted as a step.
@@ -244,7 +244,7 @@ def find_steps(t, x, min_jump, min_separation_s=0.0):
     return steps
 
 
-def periodic_response(x, y, period, skip_periods=1):
+def periodic_response(x, y, period, skip_periods=1) -> tuple:
     """
     Frequency response ``H = Y/X`` from a periodic excitation, one DFT bin per harmonic.
 

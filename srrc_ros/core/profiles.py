@@ -91,7 +91,7 @@ class Profile:
             set_value(self, '_sequence', sequence)
 
     @classmethod
-    def from_dict(cls, values, name='profile'):
+    def from_dict(cls, values, name='profile') -> 'Profile':
         """Build from a flat mapping; unknown keys are rejected with the section ``name``."""
         known = [f.name for f in fields(cls) if f.name != 'name']
         reject_unknown(name, values, known)
@@ -101,7 +101,7 @@ class Profile:
                 values[key] = tuple(values[key])
         return cls(name=name, **values)
 
-    def to_dict(self):
+    def to_dict(self) -> dict:
         """Return the profile description (as it would appear in a parameter file)."""
         return {f.name: (list(getattr(self, f.name)) if f.name in ('times', 'values')
                          else getattr(self, f.name))
@@ -113,7 +113,7 @@ class Profile:
         value = self.offset + self.shape(t_array)
         return float(value) if value.ndim == 0 else value
 
-    def shape(self, t):
+    def shape(self, t) -> 'np.ndarray':
         """Excitation added to ``offset`` at times ``t`` (array)."""
         tau = t - self.start
         active = tau >= 0.0
@@ -154,7 +154,7 @@ class ProfileCache:
     moves the profile by at most T_s/2, less than the loop's one sample of delay.
     """
 
-    def __init__(self, profile, period_ns, block=1024):
+    def __init__(self, profile, period_ns, block=1024) -> None:
         self.profile = profile
         self.period_ns = period_ns
         self.block = block

@@ -83,14 +83,14 @@ class DriveBackend(ABC):
     supports_lockstep = False
     simulated_time = False
 
-    def __init__(self, rig, options, clock_ns):
+    def __init__(self, rig, options, clock_ns) -> None:
         """Keep the nominal RigParams, validated options and a ``clock_ns()`` callable."""
         self.rig = rig
         self.options = self.validate_options(options)
         self.clock_ns = clock_ns
 
     @classmethod
-    def validate_options(cls, options):
+    def validate_options(cls, options) -> dict:
         """Return options with defaults filled in; ConfigError names an unknown option."""
         unknown = sorted(set(options) - set(cls.OPTIONS))
         if unknown:
@@ -100,38 +100,38 @@ class DriveBackend(ABC):
         merged.update(options)
         return merged
 
-    def open(self):
+    def open(self) -> None:
         """Connect to the hardware (or build the simulator)."""
 
     @abstractmethod
-    def enable(self):
+    def enable(self) -> None:
         """Bring both axes into torque control, ready for ``apply``."""
 
     @abstractmethod
-    def read(self):
+    def read(self) -> Feedback:
         """Return the newest Feedback."""
 
     @abstractmethod
-    def apply(self, T_M, T_L):
+    def apply(self, T_M, T_L) -> None:
         """Command motor and load torque [N m] to hold until the next call."""
 
-    def advance(self):
+    def advance(self) -> None:
         """Let one control period pass (simulators integrate; real drives do nothing)."""
 
     @abstractmethod
-    def disable(self):
+    def disable(self) -> None:
         """Zero torque on both axes, then a safe idle state. Must be safe to call twice."""
 
-    def close(self):
+    def close(self) -> None:
         """Release the hardware; calls ``disable`` first."""
         self.disable()
 
-    def status(self):
+    def status(self) -> BackendStatus:
         """Return a BackendStatus (diagnostic values and active faults)."""
         return BackendStatus()
 
 
-def backend_class(name):
+def backend_class(name) -> type[DriveBackend]:
     """Import the backend class registered as ``name`` (imported lazily, on first use)."""
     if name not in BACKENDS:
         raise ConfigError(f'backend must be one of {sorted(BACKENDS)}, got {name!r}')

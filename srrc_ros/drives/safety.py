@@ -34,7 +34,7 @@ class CommandGate:
       accepted for that joint.
     """
 
-    def __init__(self, lockstep, window=100):
+    def __init__(self, lockstep, window=100) -> None:
         self.lockstep = lockstep
         self.window = window
         self.recent = OrderedDict()  # stamp -> (sample index, wall ns it was sent), oldest first
@@ -44,7 +44,7 @@ class CommandGate:
         self.accepted = {MOTOR: None, LOAD: None}  # joint -> (stamp, index, value)
         self.dropped = {}
 
-    def published(self, stamp_ns, index, wall_ns=0):
+    def published(self, stamp_ns, index, wall_ns=0) -> None:
         """Register a published sample (a re-send of the current one changes nothing)."""
         if stamp_ns == self.current:
             return
@@ -54,12 +54,12 @@ class CommandGate:
             self.recent.popitem(last=False)
         self.answered = {}
 
-    def sent_wall_ns(self, stamp_ns):
+    def sent_wall_ns(self, stamp_ns) -> int | None:
         """Wall time [ns] the sample ``stamp_ns`` was sent, or None if it is not recent."""
         entry = self.recent.get(stamp_ns)
         return None if entry is None else entry[1]
 
-    def check(self, joint, stamp_ns, value):
+    def check(self, joint, stamp_ns, value) -> str | None:
         """None: apply the command; otherwise the reason it is dropped (counted in dropped)."""
         reason = self.lockstep_reason(joint, stamp_ns, value) if self.lockstep else (
             self.realtime_reason(joint, stamp_ns))
@@ -70,7 +70,7 @@ class CommandGate:
             self.dropped[key] = self.dropped.get(key, 0) + 1
         return reason
 
-    def lockstep_reason(self, joint, stamp_ns, value):
+    def lockstep_reason(self, joint, stamp_ns, value) -> str | None:
         """Reason to drop a lockstep command, or None."""
         if self.current is None or stamp_ns > self.current:
             return FUTURE
@@ -83,7 +83,7 @@ class CommandGate:
             return RESENT
         return REPLAYED if stamp_ns in self.recent else UNKNOWN
 
-    def realtime_reason(self, joint, stamp_ns):
+    def realtime_reason(self, joint, stamp_ns) -> str | None:
         """Reason to drop a realtime command, or None."""
         if self.current is None or stamp_ns > self.current:
             return FUTURE
@@ -94,7 +94,7 @@ class CommandGate:
             return REPLAYED
         return None
 
-    def newest(self, joint):
+    def newest(self, joint) -> tuple | None:
         """The newest accepted command of ``joint`` as (stamp, sample index, value), or None."""
         return self.accepted[joint]
 
@@ -107,21 +107,21 @@ class Watchdog:
     silence first exceeds the timeout, 'released' when a fresh command ends a trip, else None.
     """
 
-    def __init__(self, timeout_ns):
+    def __init__(self, timeout_ns) -> None:
         self.timeout_ns = timeout_ns
         self.last_fresh_ns = None
         self.tripped = False
 
     @property
-    def armed(self):
+    def armed(self) -> bool:
         """True once a fresh command has arrived."""
         return self.last_fresh_ns is not None
 
-    def silence_ns(self, now_ns):
+    def silence_ns(self, now_ns) -> int:
         """Time since the last fresh command [ns] (0 before the first)."""
         return 0 if self.last_fresh_ns is None else now_ns - self.last_fresh_ns
 
-    def update(self, now_ns, fresh):
+    def update(self, now_ns, fresh) -> str | None:
         """Advance the watchdog at ``now_ns``; see the class docstring for the result."""
         if fresh:
             self.last_fresh_ns = now_ns
@@ -162,7 +162,7 @@ class SupervisorLimits:
     max_twist: float
 
     @classmethod
-    def defaults(cls, rig):
+    def defaults(cls, rig) -> 'SupervisorLimits':
         """The limits the rules in SUPERVISOR_RULES give for ``rig`` (a RigParams)."""
         omega_a = math.sqrt(rig.K_s / rig.J_L)
         speed = 50.0 * rig.T_M_max / ((rig.J_M0 + rig.J_L) * omega_a)
@@ -171,7 +171,7 @@ class SupervisorLimits:
                    max_torque_time=100.0 / omega_a, max_twist=twist)
 
     @classmethod
-    def from_settings(cls, rig, values):
+    def from_settings(cls, rig, values) -> 'SupervisorLimits':
         """Limits from ``{name: number or 'auto'}``; ConfigError names ``supervisor.<name>``."""
         defaults = cls.defaults(rig)
         limits = {}
@@ -197,7 +197,7 @@ class Trip:
     limit: float
 
     @property
-    def message(self):
+    def message(self) -> str:
         """One sentence for the log and /diagnostics."""
         unit = SUPERVISOR_RULES[self.name][0]
         return (f'supervisor: {self.what} {self.value:.6g} {unit} beyond supervisor.'
@@ -213,19 +213,19 @@ class MotionSupervisor:
     Returns the latched Trip or None. A non-finite speed or position counts as a violation.
     """
 
-    def __init__(self, limits, T_s, T_M_max, T_L_max):
+    def __init__(self, limits, T_s, T_M_max, T_L_max) -> None:
         self.limits = limits
         self.T_s = T_s
         self.torque_limits = (T_M_max, T_L_max)
         self.reset()
 
-    def reset(self):
+    def reset(self) -> None:
         """Clear the latch; the twist reference is taken from the next sample."""
         self.trip = None
         self.twist_zero = None
         self.at_limit_s = [0.0, 0.0]
 
-    def check(self, position, velocity, applied):
+    def check(self, position, velocity, applied) -> Trip | None:
         """See the class docstring."""
         if self.trip is not None:
             return self.trip
@@ -250,7 +250,7 @@ class MotionSupervisor:
                                   'torque limit', self.at_limit_s[axis], limits.max_torque_time)
         return None
 
-    def latch(self, name, what, value, limit):
+    def latch(self, name, what, value, limit) -> Trip:
         """Latch and return a Trip."""
         self.trip = Trip(name, what, float(value), float(limit))
         return self.trip

@@ -41,7 +41,7 @@ def design_record(node_name, stamp_ns, controller) -> dict:
 class DesignPublisher:
     """Publishes a node's design on ``design`` (see module docstring)."""
 
-    def __init__(self, node):
+    def __init__(self, node) -> None:
         self.node = node
         self.publisher = node.create_publisher(String, 'design', DESIGN_QOS)
 

@@ -9,7 +9,7 @@ chirp, M-sequence or piecewise, with start time and amplitude.
 from rclpy.node import Node
 
 from srrc_ros import graph
-from srrc_ros.core.profiles import ProfileCache
+from srrc_ros.core.profiles import Profile, ProfileCache
 from srrc_ros.graph import LOAD, MOTOR
 from srrc_ros.nodes.diagnostics import LoopDiagnostics
 from srrc_ros.nodes.parameters import (
@@ -33,7 +33,7 @@ DISTURBANCE_PARAMS = profile_params('disturbance')
 class DisturbanceInjectorNode(Node, SrrcNode):
     """The disturbance injector as an rclpy node (see module docstring)."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs) -> None:
         super().__init__(graph.DISTURBANCE_INJECTOR, **kwargs)
         self.init_run_state()
         declare(self, RIG_PARAMS + DISTURBANCE_PARAMS + DIAGNOSTIC_PARAMS)
@@ -49,12 +49,12 @@ class DisturbanceInjectorNode(Node, SrrcNode):
         subscribe_joints(self, graph.JOINT_STATES, self.on_joint_states, [MOTOR, LOAD], FIELDS,
                          count=self.diagnostics.count)
 
-    def build(self, overrides):
+    def build(self, overrides) -> Profile:
         """Validate the disturbance profile (current values with ``overrides``)."""
         return profile_from(overlay(self, DISTURBANCE_PARAMS, overrides, 'disturbance.'),
                             'disturbance')
 
-    def on_joint_states(self, msg):
+    def on_joint_states(self, msg) -> None:
         """Answer one sample with the profile's torque at its time."""
         stamp = msg.stamp_ns
         if self.last_stamp is not None and stamp < self.last_stamp:
@@ -73,7 +73,7 @@ class DisturbanceInjectorNode(Node, SrrcNode):
         self.publisher.publish(stamp, self.last_torque)
 
 
-def main(args=None):
+def main(args=None) -> int:
     """Console script entry point."""
     return run(DisturbanceInjectorNode, args)
 

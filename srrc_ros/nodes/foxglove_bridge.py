@@ -37,6 +37,7 @@ import argparse
 import sys
 import threading
 import time
+from typing import Callable
 
 from rcl_interfaces.msg import Parameter as RosParameter
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, ParameterValue
@@ -79,7 +80,7 @@ FOXGLOVE_PARAMS = [
 SCHEMA = {p.name: p for p in FOXGLOVE_PARAMS}
 
 
-def declare_bridge_parameters(node):
+def declare_bridge_parameters(node) -> None:
     """Declare the table on ``node`` (string lists as string arrays, the rest as the table)."""
     for param in FOXGLOVE_PARAMS:
         if isinstance(param.default, list):
@@ -91,7 +92,7 @@ def declare_bridge_parameters(node):
         node.declare_parameter(param.name, param.default, descriptor)
 
 
-def check_bridge_files(argv):
+def check_bridge_files(argv) -> None:
     """
     Strict check of the bridge's own sections in the command line's parameter files.
 
@@ -120,7 +121,7 @@ def check_bridge_files(argv):
 
 # --- parameter values: rcl_interfaces <-> Foxglove ------------------------------------------
 
-def to_foxglove(name, value):
+def to_foxglove(name, value) -> 'foxglove.Parameter':  # noqa: F821 - imported lazily
     """An rcl_interfaces ParameterValue as a ``foxglove.Parameter`` named ``name``."""
     import foxglove
     kind = value.type
@@ -148,7 +149,7 @@ def to_foxglove(name, value):
     return foxglove.Parameter(name)
 
 
-def to_ros(value, current=None):
+def to_ros(value, current=None) -> ParameterValue:
     """
     A client's value as an rcl_interfaces ParameterValue; ``current``: the type in force.
 
@@ -188,7 +189,7 @@ def to_ros(value, current=None):
     return out
 
 
-def split_name(full):
+def split_name(full) -> tuple:
     """``/rig/speed_controller.control.b`` -> ``('/rig/speed_controller', 'control.b')``."""
     slash = full.rfind('/')
     dot = full.find('.', slash + 1)
@@ -206,7 +207,7 @@ class ParameterProxy:
     Called from the SDK's threads; the responses are taken by this proxy's own executor thread.
     """
 
-    def __init__(self, context, nodes, timeout_s, logger):
+    def __init__(self, context, nodes, timeout_s, logger) -> None:
         self.node = rclpy.create_node(f'_srrc_foxglove_parameters_{id(self):x}',
                                       context=context, use_global_arguments=False,
                                       start_parameter_services=False, enable_rosout=False)
@@ -221,7 +222,7 @@ class ParameterProxy:
         self.running = True
         self.thread.start()
 
-    def spin(self):
+    def spin(self) -> None:
         """Take service responses until closed."""
         while self.running:
             try:
@@ -233,7 +234,7 @@ class ParameterProxy:
                     return
                 self.logger.warning(f'parameter executor: {error}')
 
-    def client(self, fqn, kind, service):
+    def client(self, fqn, kind, service) -> 'rclpy.client.Client':
         """The (cached) service client ``<fqn>/<service>``."""
         with self.lock:
             key = (fqn, service)
@@ -241,7 +242,7 @@ class ParameterProxy:
                 self.clients[key] = self.node.create_client(kind, f'{fqn}/{service}')
             return self.clients[key]
 
-    def call(self, fqn, kind, service, request):
+    def call(self, fqn, kind, service, request) -> tuple:
         """Call a service, waiting up to ``timeout_s``; ``(response, None)`` or ``(None, why)``."""
         client = self.client(fqn, kind, service)
         if not client.wait_for_service(timeout_sec=self.timeout_s):
@@ -254,11 +255,11 @@ class ParameterProxy:
             return None, f'{fqn}/{service} did not answer within {self.timeout_s:g} s'
         return future.result(), None
 
-    def node_names(self):
+    def node_names(self) -> list:
         """Fully qualified names of the nodes served."""
         return list(self.nodes)
 
-    def get(self, names):
+    def get(self, names) -> list:
         """``[foxglove.Parameter]`` for full names (empty: every parameter of every node)."""
         wanted = {}
         if not names:
@@ -283,7 +284,7 @@ class ParameterProxy:
             found += [to_foxglove(f'{fqn}.{n}', v) for n, v in values.items()]
         return found
 
-    def values(self, fqn, names):
+    def values(self, fqn, names) -> tuple:
         """``({name: ParameterValue}, problem or None)`` of the set ones of ``names``."""
         if fqn not in self.node_names():
             return {}, f'{fqn} is not one of the served nodes {self.node_names()}'
@@ -294,7 +295,7 @@ class ParameterProxy:
         return {n: v for n, v in zip(names, response.values)
                 if v.type != ParameterType.PARAMETER_NOT_SET}, None
 
-    def set(self, parameters):
+    def set(self, parameters) -> tuple:
         """
         Set ``[foxglove.Parameter]``; return ``(values now in force, [refusal reasons])``.
 
@@ -339,7 +340,7 @@ class ParameterProxy:
             result += [to_foxglove(f'{fqn}.{n}', v) for n, v in now.items()]
         return result, refused
 
-    def close(self):
+    def close(self) -> None:
         """Stop the executor thread and leave the graph."""
         self.running = False
         self.thread.join(timeout=2.0)
@@ -350,7 +351,7 @@ class ParameterProxy:
 class Listener:
     """The SDK's server listener: parameter operations and subscription counting."""
 
-    def __init__(self, proxy, logger):
+    def __init__(self, proxy, logger) -> None:
         self.proxy = proxy
         self.logger = logger
         self.server = None
@@ -358,24 +359,24 @@ class Listener:
         self.fresh = set()  # topics a client subscribed to since the last look
         self.lock = threading.Lock()
 
-    def on_subscribe(self, client, channel):
+    def on_subscribe(self, client, channel) -> None:
         """A client subscribed to ``channel``."""
         with self.lock:
             self.subscribed[channel.topic] = self.subscribed.get(channel.topic, 0) + 1
             self.fresh.add(channel.topic)
 
-    def take_fresh(self):
+    def take_fresh(self) -> set:
         """The topics subscribed to since the last call (and forget them)."""
         with self.lock:
             fresh, self.fresh = self.fresh, set()
         return fresh
 
-    def on_unsubscribe(self, client, channel):
+    def on_unsubscribe(self, client, channel) -> None:
         """A client unsubscribed from ``channel`` (or left)."""
         with self.lock:
             self.subscribed[channel.topic] = max(0, self.subscribed.get(channel.topic, 1) - 1)
 
-    def on_get_parameters(self, client, param_names, request_id=None):
+    def on_get_parameters(self, client, param_names, request_id=None) -> list:
         """getParameters: forwarded to the nodes' get_parameters services."""
         if self.proxy is None:
             return []
@@ -385,7 +386,7 @@ class Listener:
             self.logger.error(f'getParameters failed: {error}')
             return []
 
-    def on_set_parameters(self, client, parameters, request_id=None):
+    def on_set_parameters(self, client, parameters, request_id=None) -> list:
         """setParameters: forwarded; refusals logged and sent as an error status."""
         if self.proxy is None:
             return []
@@ -403,7 +404,7 @@ class Listener:
         return values
 
 
-def check_host(host, logger_or_print):
+def check_host(host, logger_or_print) -> None:
     """Warn (one line) when ``host`` is not a loopback address."""
     if host not in LOOPBACK and not host.startswith('127.'):
         logger_or_print(f'binding {host}: the live view and the parameter writes are open to '
@@ -411,7 +412,7 @@ def check_host(host, logger_or_print):
 
 
 def start_server(host, port, listener, backlog, name, capabilities=None,
-                 **extra):
+                 **extra) -> 'foxglove.WebSocketServer':  # noqa: F821 - imported lazily
     """Start the SDK's WebSocket server (raises RuntimeError naming host:port on failure)."""
     import foxglove
     from foxglove.websocket import Capability
@@ -424,7 +425,7 @@ def start_server(host, port, listener, backlog, name, capabilities=None,
         raise RuntimeError(f'cannot serve on {host}:{port}: {error}') from None
 
 
-def ros2_channel(topic, type_name, schema_text=None):
+def ros2_channel(topic, type_name, schema_text=None) -> 'foxglove.Channel':  # noqa: F821
     """A Foxglove channel of CDR messages with the ros2msg schema of ``type_name``."""
     import foxglove
     text = schema_text if schema_text is not None else schemas.msg_definition(type_name)
@@ -436,7 +437,7 @@ def ros2_channel(topic, type_name, schema_text=None):
 class Bridge(Node):
     """The bridge node: one raw subscription per served topic, logged to its channel."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
         declare_bridge_parameters(self)
         value = {p.name: self.get_parameter(p.name).value for p in FOXGLOVE_PARAMS}
@@ -466,7 +467,7 @@ class Bridge(Node):
         self.parameter_nodes = [n if n.startswith('/') else f'{namespace}/{n}'
                                 for n in value['parameter_nodes']]
 
-    def forwarder(self, topic, channel):
+    def forwarder(self, topic, channel) -> Callable[[bytes], None]:
         """The callback of one subscription: the received bytes, logged as they are."""
         counts = self.counts
         latched = self.latched if topic.rsplit('/', 1)[-1] in LATCHED_TOPICS else None
@@ -478,7 +479,7 @@ class Bridge(Node):
             channel.log(data, log_time=time.time_ns())
         return forward
 
-    def serve_latched(self, listener):
+    def serve_latched(self, listener) -> None:
         """
         Give a client that subscribes to a latched topic its last message, as ROS would.
 
@@ -494,7 +495,7 @@ class Bridge(Node):
         self.create_timer(0.1, check)
 
 
-def parse_args(argv):
+def parse_args(argv) -> tuple:
     """``(options, ROS arguments)`` of the command line."""
     argv = list(argv)
     ros = []
@@ -514,7 +515,7 @@ def parse_args(argv):
     return options, ros
 
 
-def main(args=None):
+def main(args=None) -> int:
     """Serve until SIGINT / SIGTERM; exit status 0, 2 for a bad configuration or port."""
     from rclpy.parameter import Parameter
     argv = list(sys.argv[1:] if args is None else args)

@@ -15,20 +15,20 @@ CHECK_PERIOD_S = 1.0
 class PublisherCheck:
     """The set of input topics of one node and the timer that checks them."""
 
-    def __init__(self, node, period_s=CHECK_PERIOD_S):
+    def __init__(self, node, period_s=CHECK_PERIOD_S) -> None:
         self.node = node
         self.topics = []
         self.faulted = set()
         self.timer = node.create_timer(period_s, self.check,
                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
 
-    def watch(self, topic):
+    def watch(self, topic) -> None:
         """Check ``topic`` (relative or absolute) from the next timer tick on."""
         name = self.node.resolve_topic_name(topic)
         if name not in self.topics:
             self.topics.append(name)
 
-    def check(self):
+    def check(self) -> None:
         """Raise or clear the fault of each watched topic."""
         diagnostics = getattr(self.node, 'diagnostics', None)
         if diagnostics is None:
@@ -51,12 +51,12 @@ class PublisherCheck:
                 self.node.get_logger().info(f'{topic} is back to {len(publishers)} publisher(s)')
 
 
-def qualified(namespace, name):
+def qualified(namespace, name) -> str:
     """Fully qualified node name."""
     return f"{namespace.rstrip('/')}/{name}"
 
 
-def watch_publishers(node, topic):
+def watch_publishers(node, topic) -> None:
     """Add ``topic`` to ``node``'s publisher check (created on first use)."""
     check = getattr(node, 'publisher_check', None)
     if check is None:

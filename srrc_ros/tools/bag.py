@@ -26,7 +26,7 @@ from srrc_ros.bag.repair import RepairError
 from srrc_ros.bag.writer import BagPathError, BagWriteError
 
 
-def format_samples(gaps):
+def format_samples(gaps) -> str:
     """The ``samples:`` phrase of a :func:`srrc_ros.bag.reader.sample_gaps` result."""
     topic = gaps['topic'].rsplit('/', 1)[-1]
     if not gaps['checked']:
@@ -37,7 +37,7 @@ def format_samples(gaps):
             f"{gaps['first_gap_s']:.3f} s)")
 
 
-def format_info(summary):
+def format_info(summary) -> str:
     """Return ``srrc-bag info`` text for a :func:`srrc_ros.bag.reader.info` summary."""
     state = ''
     if not summary['complete']:
@@ -69,13 +69,13 @@ def format_info(summary):
     return '\n'.join(lines)
 
 
-def fail(message, code):
+def fail(message, code) -> int:
     """Print one error line and return ``code``."""
     print(f'srrc-bag: error: {message}', file=sys.stderr)
     return code
 
 
-def recover(args):
+def recover(args) -> 'str | os.PathLike':
     """``srrc-bag recover``: returns the output directory (raises on failure)."""
     if args.in_place:
         return reader.recover(args.bag, in_place=True)
@@ -94,7 +94,7 @@ def recover(args):
     return reader.recover(args.bag, in_place=True)
 
 
-def main(argv=None):
+def main(argv=None) -> int:
     """Entry point of ``srrc-bag``."""
     parser = argparse.ArgumentParser(prog='srrc-bag', description='Inspect and repair bags.')
     sub = parser.add_subparsers(dest='command', required=True)

@@ -11,7 +11,7 @@ PACKAGE_DIR = Path(__file__).resolve().parents[1]
 FOXGLOVE_PORT = 8765  # default port of the Foxglove live view (srrc-rig, srrc-replay)
 
 
-def port_number(text):
+def port_number(text) -> int:
     """A TCP port 0-65535 (an argparse type)."""
     try:
         value = int(text)
@@ -22,7 +22,7 @@ def port_number(text):
     return value
 
 
-def share_dir():
+def share_dir() -> Path:
     """The package's share directory: the source checkout, or the colcon/ament install."""
     checkout = PACKAGE_DIR.parent
     if (checkout / 'config').is_dir() and (checkout / 'package.xml').is_file():
@@ -34,12 +34,12 @@ def share_dir():
         return checkout
 
 
-def config_path(name):
+def config_path(name) -> Path:
     """Path of a file in the package's config/ directory."""
     return share_dir() / 'config' / name
 
 
-def confine_dds(env=None):
+def confine_dds(env=None) -> dict:
     """
     Return ``env`` (default: a copy of os.environ) with DDS kept on this machine.
 

@@ -34,7 +34,7 @@ FAULT_KINDS = ('heartbeat_loss', 'axis_error', 'drop_encoder', 'delay_encoder', 
                'bus_off')
 
 
-def parse_fault(spec):
+def parse_fault(spec) -> tuple:
     """``'axis_error:motor:0x20@1.5'`` -> ``(1.5, 'axis_error', 'motor', 32)``."""
     body, at, when = spec.partition('@')
     try:
@@ -59,7 +59,7 @@ def parse_fault(spec):
     return time_s, kind, axis, argument
 
 
-def inject(emulator, kind, axis, argument):
+def inject(emulator, kind, axis, argument) -> None:
     """Apply one parsed fault to the emulator."""
     if kind == 'heartbeat_loss':
         emulator.lose_heartbeat(axis)
@@ -75,7 +75,7 @@ def inject(emulator, kind, axis, argument):
         emulator.inject_bus_off()
 
 
-def build_parser():
+def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
     parser = argparse.ArgumentParser(
         prog='srrc-odrive-emulator',
@@ -101,7 +101,7 @@ def build_parser():
     return parser
 
 
-def settings_from(args):
+def settings_from(args) -> tuple:
     """Rig and emulator settings from the parameter file (if any) and the flags."""
     rig_values, options = dict(TABLE_I_RIG), {}
     if args.params:
@@ -134,7 +134,7 @@ def settings_from(args):
     }
 
 
-def progress_line(emulator):
+def progress_line(emulator) -> str:
     """One line of state: time, per axis state/error/position/speed, frame counts."""
     parts = [f't={emulator.time_s:8.3f} s']
     for name in AXES:
@@ -147,7 +147,7 @@ def progress_line(emulator):
     return ' | '.join(parts)
 
 
-def main(argv=None):
+def main(argv=None) -> int:
     """Run the emulator until Ctrl-C or ``--duration``; returns the exit code."""
     args = build_parser().parse_args(argv)
     try:

@@ -53,7 +53,7 @@ REPLAY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         durability=DurabilityPolicy.VOLATILE)
 
 
-def parse_remaps(items):
+def parse_remaps(items) -> dict:
     """Turn ``['OLD:=NEW', ...]`` into ``{OLD: NEW}`` (names made absolute)."""
     remaps = {}
     for item in items or ():
@@ -64,13 +64,13 @@ def parse_remaps(items):
     return remaps
 
 
-def stamp_ns(msg):
+def stamp_ns(msg) -> int | None:
     """Header stamp (or a Clock's time) of a decoded message in ns; None when it has none."""
     stamp = getattr(msg, 'clock', None) or getattr(getattr(msg, 'header', None), 'stamp', None)
     return None if stamp is None else stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-def group_by_stamp(bag, messages):
+def group_by_stamp(bag, messages) -> list:
     """``[(stamp ns, [RawMessage, ...])]`` in stamp order (file order within a sample).
 
     Messages without a stamp raise ValueError: lockstep replay needs stamped messages.
@@ -84,7 +84,7 @@ def group_by_stamp(bag, messages):
     return sorted(groups.items())
 
 
-def select_messages(bag, topics=None, start_s=0.0):
+def select_messages(bag, topics=None, start_s=0.0) -> list:
     """Return the bag's messages to replay: by topic (exact or suffix match), after start_s."""
     if topics:
         chosen = {bag.resolve(t) for t in topics} - {None}
@@ -103,7 +103,7 @@ class Replayer:
     """
 
     def __init__(self, node, bag, topics=None, start_s=0.0, rate=1.0, remap=None,
-                 clock_hz=1000.0, progress=True):
+                 clock_hz=1000.0, progress=True) -> None:
         self.node = node
         self.bag = bag
         self.rate = float(rate)
@@ -119,7 +119,7 @@ class Replayer:
         self.clock_pub = node.create_publisher(Clock, '/clock', 10) if clock_hz > 0 else None
         self.published = {t: 0 for t in self.publishers}
 
-    def wait_for_subscribers(self, timeout_s):
+    def wait_for_subscribers(self, timeout_s) -> bool:
         """Wait until every publisher has a subscriber; returns whether so within timeout_s.
 
         In lockstep replay the answer subscription must have a publisher, too.
@@ -134,14 +134,14 @@ class Replayer:
             time.sleep(0.02)
         return False
 
-    def expect_answers(self, answer_topic, msg_class=JointState):
+    def expect_answers(self, answer_topic, msg_class=JointState) -> None:
         """Subscribe to the answers of lockstep replay (call before wait_for_subscribers)."""
         self.answer_topic = answer_topic
         self.answered = set()
         self.answer_subscription = self.node.create_subscription(
             msg_class, answer_topic, lambda m: self.answered.add(stamp_ns(m)), REPLAY_QOS)
 
-    def run_lockstep(self, timeout_s=2.0, resend_s=0.2):
+    def run_lockstep(self, timeout_s=2.0, resend_s=0.2) -> tuple:
         """Publish sample by sample, waiting for the answer topic (module docstring).
 
         A sample still unanswered after ``resend_s`` is published again (a reader that had
@@ -190,7 +190,7 @@ class Replayer:
         msg.clock.sec, msg.clock.nanosec = divmod(int(stamp_ns), 1_000_000_000)
         self.clock_pub.publish(msg)
 
-    def run_once(self):
+    def run_once(self) -> int:
         """Publish every selected message once with its recorded spacing; returns the count."""
         if not self.messages:
             return 0
@@ -238,7 +238,7 @@ class Replayer:
         return count
 
 
-def foxglove_channels(bag, topics):
+def foxglove_channels(bag, topics) -> dict:
     """``{topic: foxglove.Channel}`` with the bag's own schema records (``topics``: all)."""
     import foxglove
     chosen = ({bag.resolve(t) for t in topics} - {None}) if topics else set(bag.topics)
@@ -254,7 +254,7 @@ def foxglove_channels(bag, topics):
     return channels
 
 
-def serve_foxglove(bag, args, out=sys.stderr):
+def serve_foxglove(bag, args, out=sys.stderr) -> int:
     """
     Stream the bag to Foxglove clients (module docstring); return the number of messages sent.
 
@@ -291,7 +291,7 @@ def serve_foxglove(bag, args, out=sys.stderr):
     return sent
 
 
-def stream_foxglove(server, channels, messages, rate, progress, out):
+def stream_foxglove(server, channels, messages, rate, progress, out) -> int:
     """Log ``messages`` once with their recorded spacing / ``rate``; return the count."""
     if not messages:
         return 0
@@ -315,7 +315,7 @@ def stream_foxglove(server, channels, messages, rate, progress, out):
     return len(messages)
 
 
-def build_parser():
+def build_parser() -> argparse.ArgumentParser:
     """Return the argument parser of ``srrc-replay``."""
     parser = argparse.ArgumentParser(prog='srrc-replay', description=__doc__.split('\n')[0])
     parser.add_argument('bag', help='bag directory or .mcap file')
@@ -346,7 +346,7 @@ def build_parser():
     return parser
 
 
-def main(argv=None):
+def main(argv=None) -> int:
     """Entry point of ``srrc-replay``."""
     argv = list(sys.argv[1:] if argv is None else argv)
     ros_args = []

@@ -27,13 +27,15 @@ import socket
 import sys
 import threading
 import time
+from types import ModuleType
+from typing import Any
 
 import numpy as np
 
 from srrc_ros.analysis import plots, report
 from srrc_ros.analysis.metrics import settle_delay_s
 from srrc_ros.core import metrics
-from srrc_ros.core.config import load_experiment
+from srrc_ros.core.config import Experiment, load_experiment
 from srrc_ros.core.design import anti_resonance, inertia_ratio, optimal_observer_time_constant
 from srrc_ros.core.frequency import sampled_loop_response
 from srrc_ros.core.rig import ConfigError
@@ -67,7 +69,7 @@ class UsageError(Exception):
 
 # -- grid ------------------------------------------------------------------------------------
 
-def parse_values(name, text, minimum, strict):
+def parse_values(name, text, minimum, strict) -> list:
     """
     ``'1,2,3'`` (LIST) or ``'start:stop:count'`` (RANGE, both ends included) -> sorted floats.
 
@@ -101,12 +103,12 @@ def parse_values(name, text, minimum, strict):
     return sorted({round_key(v) for v in values})
 
 
-def round_key(value):
+def round_key(value) -> float:
     """A grid value rounded to 12 significant digits (the key of a design in the results)."""
     return float(f'{float(value):.12g}')
 
 
-def eq15_ratio(rig, K):
+def eq15_ratio(rig, K) -> float:
     """omega_q/omega_a of eq. 15 (core.design.optimal_observer_time_constant) for gain K."""
     omega_a = anti_resonance(rig.J_L, rig.K_s)
     R0 = inertia_ratio(rig.J_M0, rig.J_L)
@@ -132,7 +134,8 @@ class Setup:
     overload_level: float
 
 
-def make_setup(experiment, variants, spread, seed, duration, overload_level, overload_duration):
+def make_setup(experiment, variants, spread, seed, duration, overload_level,
+               overload_duration) -> Setup:
     """Build the Setup; raises UsageError for an experiment the study cannot evaluate."""
     ref, dist = experiment.reference, experiment.disturbance
     if ref.type != 'step' or dist.type != 'step' or ref.amplitude == 0.0:
@@ -152,21 +155,21 @@ def make_setup(experiment, variants, spread, seed, duration, overload_level, ove
                  start, overload_duration, overload_level)
 
 
-def point_experiment(setup, K, ratio):
+def point_experiment(setup, K, ratio) -> Experiment:
     """The experiment with control.K = K and omega_q = ratio omega_a (T_q from the ratio)."""
     control = dataclasses.replace(setup.experiment.control, K=K, omega_q_ratio=ratio,
                                   T_q=math.nan)
     return dataclasses.replace(setup.experiment, control=control)
 
 
-def frequency_grid(experiment):
+def frequency_grid(experiment) -> 'np.ndarray':
     """Frequencies [rad/s] of the peak search: omega_a/20 up to 95 % of Nyquist."""
     rig = experiment.rig
     omega_a = anti_resonance(rig.J_L, rig.K_s)
     return np.geomspace(omega_a / 20.0, 0.95 * math.pi / rig.T_s, FREQUENCIES)
 
 
-def variant_metrics(setup, K, ratio):
+def variant_metrics(setup, K, ratio) -> tuple:
     """
     Per-plant metrics of one design -> ``({metric: (variants,) array}, settled, recovered)``.
 
@@ -220,13 +223,13 @@ def variant_metrics(setup, K, ratio):
     return out, settled, recovered
 
 
-def summarize(values):
+def summarize(values) -> tuple:
     """``(worst, median)`` of per-plant values; NaN counts as +inf (a failed measurement)."""
     values = np.where(np.isnan(values), math.inf, np.asarray(values, dtype=float))
     return float(np.max(values)), float(np.median(values))
 
 
-def evaluate_point(setup, K, ratio):
+def evaluate_point(setup, K, ratio) -> dict:
     """One design -> its JSON record (worst case and median of every metric)."""
     started = time.perf_counter()
     per_variant, settled, recovered = variant_metrics(setup, K, ratio)
@@ -242,19 +245,19 @@ def evaluate_point(setup, K, ratio):
     return record
 
 
-def evaluate_chunk(setup, points):
+def evaluate_chunk(setup, points) -> list:
     """A Ray task (or the in-process run): the records of ``points`` [(K, ratio), ...]."""
     return [evaluate_point(setup, K, ratio) for K, ratio in points]
 
 
-def comparable(record):
+def comparable(record) -> dict:
     """A record without the fields that depend on where and when it ran."""
     return {k: v for k, v in record.items() if k not in ('seconds', 'worker')}
 
 
 # -- results file ----------------------------------------------------------------------------
 
-def settings_of(args, params_text, setup):
+def settings_of(args, params_text, setup) -> dict:
     """The settings a results file belongs to (a resume must match them)."""
     return {'params_sha256': hashlib.sha256(params_text.encode()).hexdigest(),
             'params': str(args.params), 'spread': args.spread, 'variants': args.variants,
@@ -264,7 +267,7 @@ def settings_of(args, params_text, setup):
             'frequencies': FREQUENCIES}
 
 
-def read_results(path):
+def read_results(path) -> dict:
     """
     The records of a results file, keyed by (K, ratio); a torn last line is cut off.
 
@@ -285,7 +288,7 @@ def read_results(path):
     return records
 
 
-def prepare_out(out, settings):
+def prepare_out(out, settings) -> dict:
     """Create ``out`` or check that its study has the same settings; returns done records."""
     out.mkdir(parents=True, exist_ok=True)
     stored = out / SETTINGS
@@ -303,16 +306,16 @@ def prepare_out(out, settings):
 class Sink:
     """Appends records to results.jsonl as they arrive, one flushed line each."""
 
-    def __init__(self, path):
+    def __init__(self, path) -> None:
         self.stream = open(path, 'a')
 
-    def write(self, record):
+    def write(self, record) -> None:
         """Append one record."""
         self.stream.write(json.dumps(record) + '\n')
         self.stream.flush()
         os.fsync(self.stream.fileno())
 
-    def close(self):
+    def close(self) -> None:
         """Close the file."""
         self.stream.close()
 
@@ -320,19 +323,19 @@ class Sink:
 class Progress:
     """A one-line progress bar with ETA on stderr (redrawn in place on a terminal)."""
 
-    def __init__(self, total, already, stream=sys.stderr):
+    def __init__(self, total, already, stream=sys.stderr) -> None:
         self.total, self.done, self.already = total, already, already
         self.stream = stream
         self.started = time.monotonic()
         self.tty = stream.isatty()
         self.show()
 
-    def advance(self, count):
+    def advance(self, count) -> None:
         """``count`` more designs are done."""
         self.done += count
         self.show()
 
-    def show(self):
+    def show(self) -> None:
         """Draw the bar."""
         width = 30
         fraction = self.done / self.total if self.total else 1.0
@@ -346,7 +349,7 @@ class Progress:
         self.stream.write(('\r' + line) if self.tty else line + '\n')
         self.stream.flush()
 
-    def close(self):
+    def close(self) -> None:
         """End the line."""
         if self.tty:
             self.stream.write('\n')
@@ -355,7 +358,7 @@ class Progress:
 
 # -- Ray -------------------------------------------------------------------------------------
 
-def ray_environment():
+def ray_environment() -> None:
     """
     Environment for this process (and so the local Ray processes it starts): no usage stats.
 
@@ -371,7 +374,7 @@ def ray_environment():
     os.environ.setdefault('RAY_DISABLE_DOCKER_CPU_WARNING', '1')
 
 
-def start_ray(address=None, workers=None):
+def start_ray(address=None, workers=None) -> ModuleType:
     """
     ``ray.init`` a local instance on loopback, or connect to the cluster at ``address``.
 
@@ -397,12 +400,12 @@ def start_ray(address=None, workers=None):
     return ray
 
 
-def chunks(points, size):
+def chunks(points, size) -> list:
     """Split ``points`` into lists of at most ``size``."""
     return [points[i:i + size] for i in range(0, len(points), size)]
 
 
-def chunk_size(points, workers, requested=None):
+def chunk_size(points, workers, requested=None) -> int:
     """
     Designs per task: ``requested``, or about four tasks per worker (at most 16 designs).
 
@@ -415,18 +418,18 @@ def chunk_size(points, workers, requested=None):
     return max(1, min(16, math.ceil(len(points) / (4 * max(1, workers)))))
 
 
-def empty_task(payload=None):
+def empty_task(payload=None) -> Any:
     """A Ray task that does nothing (srrc-bench measures Ray's overhead per task with it)."""
     return payload
 
 
-def remote_function(ray, name):
+def remote_function(ray, name) -> 'ray.remote_function.RemoteFunction':  # noqa: F821
     """``ray.remote`` of a function of this module, pickled by reference (also as __main__)."""
     return ray.remote(num_cpus=1, max_retries=2)(
         getattr(importlib.import_module('srrc_ros.tools.study'), name))
 
 
-def submit(ray, setup, points, chunk, on_records):
+def submit(ray, setup, points, chunk, on_records) -> int:
     """
     Run ``points`` as Ray tasks on a started Ray; ``on_records(records)`` per finished task.
 
@@ -444,7 +447,7 @@ def submit(ray, setup, points, chunk, on_records):
     return len(parts)
 
 
-def run_ray(setup, points, address, workers, chunk, on_records):
+def run_ray(setup, points, address, workers, chunk, on_records) -> None:
     """Start Ray, run ``points`` as tasks (see :func:`submit`), shut Ray down in any case."""
     ray = start_ray(address, workers)
     try:
@@ -459,7 +462,7 @@ def run_ray(setup, points, address, workers, chunk, on_records):
 
 # -- choice, plots, summary ------------------------------------------------------------------
 
-def constraints_of(args, rig):
+def constraints_of(args, rig) -> list:
     """The stated constraints as ``[(text, predicate(record))]``."""
     return [
         ('every plant settles after the load step and recovers from the overload',
@@ -473,7 +476,7 @@ def constraints_of(args, rig):
     ]
 
 
-def choose(records, constraints, objective):
+def choose(records, constraints, objective) -> dict | None:
     """The feasible record with the smallest worst-case ``objective`` (ties: peak), or None."""
     feasible = [r for r in records if all(test(r) for _, test in constraints)]
     if not feasible:
@@ -482,7 +485,7 @@ def choose(records, constraints, objective):
                                         r['K'], r['omega_q_ratio']))
 
 
-def chosen_parameters(params_path, record):
+def chosen_parameters(params_path, record) -> str:
     """The input file with control.K and control.omega_q_ratio of ``record`` (YAML text)."""
     document = read_parameters(params_path)
     touched = False
@@ -503,7 +506,7 @@ def chosen_parameters(params_path, record):
     return parameters_text(document, header)
 
 
-def edges(centers):
+def edges(centers) -> 'np.ndarray':
     """Cell edges around sorted grid ``centers`` (midpoints; +-0.5 for a single value)."""
     c = np.asarray(centers, dtype=float)
     if c.size == 1:
@@ -512,7 +515,7 @@ def edges(centers):
     return np.concatenate([[c[0] - (middle[0] - c[0])], middle, [c[-1] + (c[-1] - middle[-1])]])
 
 
-def plot_maps(path, records, Ks, ratios, statistic, rig, chosen):
+def plot_maps(path, records, Ks, ratios, statistic, rig, chosen) -> None:
     """Heatmaps of ``statistic`` ('worst' or 'median') with eq. 15 and Table I marked."""
     plt = plots.pyplot()
     panels = list(METRICS) + ['failed_fraction']
@@ -556,12 +559,12 @@ def plot_maps(path, records, Ks, ratios, statistic, rig, chosen):
     plots.save(fig, path)
 
 
-def number(value, digits=3):
+def number(value, digits=3) -> str:
     """A metric as text (inf for a failure)."""
     return 'inf' if value == math.inf else f'{value:.{digits}g}'
 
 
-def summary_text(args, settings, records, reference, constraints, chosen, wall):
+def summary_text(args, settings, records, reference, constraints, chosen, wall) -> str:
     """The Markdown summary of the study."""
     lines = [f'# {PROG}: robust design map', '',
              f"Parameter file `{args.params}`; {settings['variants']} plants with J_M0, J_L, "
@@ -601,7 +604,7 @@ def summary_text(args, settings, records, reference, constraints, chosen, wall):
 
 # -- command line ----------------------------------------------------------------------------
 
-def parse_args(argv=None):
+def parse_args(argv=None) -> argparse.Namespace:
     """Command-line interface."""
     parser = argparse.ArgumentParser(
         prog=PROG, description=__doc__.split('\n\n')[0].split(': ', 1)[1],
@@ -654,7 +657,7 @@ def parse_args(argv=None):
     return args
 
 
-def validate(args):
+def validate(args) -> None:
     """Check the numeric options; raises UsageError naming the first bad one."""
     args.K_values = parse_values('--K', args.K, 0.0, strict=False)
     args.ratio_values = parse_values('--omega-q-ratio', args.omega_q_ratio, 0.0, strict=True)
@@ -674,7 +677,7 @@ def validate(args):
         raise UsageError('--workers applies to the local instance only, not with --address')
 
 
-def study(args, progress_stream=sys.stderr):
+def study(args, progress_stream=sys.stderr) -> int:
     """Run the study described by parsed ``args``; returns the exit code."""
     started = time.monotonic()
     validate(args)
@@ -733,7 +736,7 @@ def _terminate(signum, frame):
     raise KeyboardInterrupt
 
 
-def main(argv=None):
+def main(argv=None) -> int:
     """Console script entry point."""
     ray_environment()
     args = parse_args(argv)

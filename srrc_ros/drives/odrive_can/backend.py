@@ -66,7 +66,7 @@ class FaultCode(enum.IntEnum):
 class AxisLink:
     """What the backend knows about one axis: newest frames with their receive stamps [ns]."""
 
-    def __init__(self, name, node_id, scaling):
+    def __init__(self, name, node_id, scaling) -> None:
         self.name = name
         self.node_id = node_id
         self.scaling = scaling
@@ -85,15 +85,15 @@ class AxisLink:
 class _Receiver(can.Listener):
     """Notifier listener handing frames to the backend (realtime mode)."""
 
-    def __init__(self, backend):
+    def __init__(self, backend) -> None:
         self.backend = backend
 
-    def on_message_received(self, msg):
+    def on_message_received(self, msg) -> None:
         """Take one frame."""
         with self.backend.lock:
             self.backend.handle(msg)
 
-    def on_error(self, exc):
+    def on_error(self, exc) -> None:
         """The receive thread failed (bus off, device gone): a bus fault."""
         with self.backend.lock:
             self.backend.raise_fault('bus', FaultCode.RECEIVE_FAILED,
@@ -133,7 +133,7 @@ class ODriveCanDrive(DriveBackend):
                                "'estop'"),
     }
 
-    def __init__(self, rig, options, clock_ns, bus_factory=None):
+    def __init__(self, rig, options, clock_ns, bus_factory=None) -> None:
         """Validate options (ConfigError names the option); nothing is opened yet."""
         super().__init__(rig, options, clock_ns)
         self.settings = self.check_options(self.options)
@@ -163,7 +163,7 @@ class ODriveCanDrive(DriveBackend):
         self.load_rate = (0.0, 0.0)
 
     @classmethod
-    def check_options(cls, options):
+    def check_options(cls, options) -> dict:
         """Return typed option values; ConfigError names the bad option."""
         values = dict(options)
 
@@ -206,11 +206,11 @@ class ODriveCanDrive(DriveBackend):
         return values
 
     # ------------------------------------------------------------------------ time, bus
-    def time_ns(self):
+    def time_ns(self) -> int:
         """Backend time [ns]: the node clock (hook: an emulated backend simulates it)."""
         return self.clock_ns()
 
-    def open_bus(self):
+    def open_bus(self) -> can.BusABC:
         """Create one python-can bus on the configured interface and channel."""
         s = self.settings
         try:
@@ -220,7 +220,7 @@ class ODriveCanDrive(DriveBackend):
             raise ConfigError(f'odrive_can: cannot open {s["interface"]} bus on channel '
                               f'{s["channel"]!r}: {error}') from None
 
-    def open(self):
+    def open(self) -> None:
         """Open the bus and start receiving (``start_receiving``)."""
         with self.lock:
             if self.bus is not None:
@@ -230,23 +230,23 @@ class ODriveCanDrive(DriveBackend):
             self.load_window = (self.time_ns(), 0, 0)
 
     # ------------------------------------------------------------ hooks (emulated.py)
-    def start_receiving(self):
+    def start_receiving(self) -> None:
         """Hook, bus just opened: start the Notifier thread that takes the frames."""
         self.notifier = can.Notifier(self.bus, [_Receiver(self)], timeout=0.1)
 
-    def poll_peer(self):
+    def poll_peer(self) -> None:
         """Hook: let an in-process peer act on the frames just sent (real drives: nothing)."""
 
-    def collect(self):
+    def collect(self) -> None:
         """Hook: take frames not delivered by a thread (the Notifier does it: nothing)."""
 
-    def step(self):
+    def step(self) -> None:
         """Hook for ``advance()``, lock held: nothing, real time moves by itself."""
 
-    def release_peer(self):
+    def release_peer(self) -> None:
         """Hook for ``close()``, after the bus is shut down: nothing to release."""
 
-    def send(self, axis, message):
+    def send(self, axis, message) -> bool:
         """Send one message to ``axis``; a CanError becomes a bus fault, returns success."""
         frame = codec.encode(axis.node_id, message)
         try:
@@ -261,7 +261,7 @@ class ODriveCanDrive(DriveBackend):
         self.counters['bits'] += codec.frame_bits(len(frame.data))
         return True
 
-    def drain(self):
+    def drain(self) -> None:
         """Handle every frame already received (no Notifier thread; never blocks)."""
         while True:
             try:
@@ -273,7 +273,7 @@ class ODriveCanDrive(DriveBackend):
                 return
             self.handle(frame)
 
-    def handle(self, frame):
+    def handle(self, frame) -> None:
         """Take one received frame (call with the lock held)."""
         self.counters['frames_rx'] += 1
         self.counters['bits'] += codec.frame_bits(0 if frame.is_remote_frame
@@ -309,7 +309,7 @@ class ODriveCanDrive(DriveBackend):
             self.changed.notify_all()
 
     # --------------------------------------------------------------------------- faults
-    def raise_fault(self, axis, code, message):
+    def raise_fault(self, axis, code, message) -> None:
         """Record a fault (once per axis and code) and go to the safe state."""
         if any(f.axis == axis and f.code == code for f in self.faults):
             return
@@ -320,7 +320,7 @@ class ODriveCanDrive(DriveBackend):
         if self.enabled:
             self.safe_state()
 
-    def check_faults(self):
+    def check_faults(self) -> None:
         """Look for lost heartbeats, axis errors, state changes and stale encoder data."""
         if not self.enabled:
             return
@@ -346,7 +346,7 @@ class ODriveCanDrive(DriveBackend):
                                  f'no encoder estimates for more than '
                                  f'{self.settings["feedback_timeout"]} s')
 
-    def safe_state(self):
+    def safe_state(self) -> None:
         """Zero torque on both axes, then IDLE (or Estop); keeps going past send failures."""
         self.enabled = False
         for axis in self.axes.values():
@@ -363,7 +363,7 @@ class ODriveCanDrive(DriveBackend):
         self.poll_peer()  # an in-process drive acts on it now, like a real one
 
     # ------------------------------------------------------------------------ interface
-    def enable(self):
+    def enable(self) -> None:
         """
         Clear errors, torque control with passthrough input, closed loop; wait for it.
 
@@ -424,7 +424,7 @@ class ODriveCanDrive(DriveBackend):
             raise DriveRuntimeError(f'odrive_can: {failed.name} axis (node {failed.node_id}) '
                                     f'{message}')
 
-    def read(self):
+    def read(self) -> Feedback:
         """
         Newest feedback, rig units; ``fresh`` False if any encoder frame is older than allowed.
 
@@ -462,7 +462,7 @@ class ODriveCanDrive(DriveBackend):
             return Feedback(position=tuple(position), velocity=tuple(velocity),
                             effort=tuple(effort), stamp_ns=stamp, fresh=fresh)
 
-    def apply(self, T_M, T_L):
+    def apply(self, T_M, T_L) -> None:
         """Send both torque commands [N m, rig units], clipped to T_M_max/T_L_max."""
         with self.lock:
             self.check_faults()
@@ -480,12 +480,12 @@ class ODriveCanDrive(DriveBackend):
                         axis.scaling.drive_torque(axis.commanded))):
                     return
 
-    def advance(self):
+    def advance(self) -> None:
         """End of a period: ``step()`` (nothing here; an emulated backend moves its time)."""
         with self.lock:
             self.step()
 
-    def await_encoders(self, wait_s=0.05):
+    def await_encoders(self, wait_s=0.05) -> None:
         """Non-virtual buses deliver asynchronously: wait briefly for this period's frames."""
         deadline = time.monotonic() + wait_s
         now = self.time_ns()
@@ -500,14 +500,14 @@ class ODriveCanDrive(DriveBackend):
             if frame is not None:
                 self.handle(frame)
 
-    def disable(self):
+    def disable(self) -> None:
         """Zero torque on both axes, then IDLE or Estop (``safe_state``); safe to repeat."""
         with self.lock:
             if self.bus is not None:
                 self.collect()
             self.safe_state()
 
-    def close(self):
+    def close(self) -> None:
         """Safe state, then stop the receive thread and release the bus(es)."""
         with self.lock:
             if self.bus is None:
@@ -522,7 +522,7 @@ class ODriveCanDrive(DriveBackend):
             self.bus = None
             self.release_peer()
 
-    def status(self):
+    def status(self) -> BackendStatus:
         """Diagnostic values (stamped, with node ids) and the active faults."""
         with self.lock:
             if self.bus is not None:
@@ -562,7 +562,7 @@ class ODriveCanDrive(DriveBackend):
                     'estimate' if axis.torques is not None else 'command')
             return BackendStatus(values=values, faults=list(self.faults))
 
-    def bus_load(self, now):
+    def bus_load(self, now) -> tuple:
         """Frames/s and bits/s over the last completed window (>= 0.5 s) of backend time."""
         if self.load_window is None:
             return 0.0, 0.0

@@ -121,7 +121,7 @@ class AxisError(enum.IntFlag):
     CALIBRATION_ERROR = 0x40000000
 
 
-def error_names(code):
+def error_names(code) -> str:
     """Names of the set bits of an ODrive error code, e.g. ``'DRV_FAULT|BAD_CONFIG'``."""
     if not code:
         return 'NONE'
@@ -132,14 +132,14 @@ def error_names(code):
     return '|'.join(known)
 
 
-def arbitration_id(node_id, cmd):
+def arbitration_id(node_id, cmd) -> int:
     """11-bit id ``node_id << 5 | cmd`` of a frame to or from ``node_id`` (0..63)."""
     if not 0 <= int(node_id) <= MAX_NODE_ID:
         raise CodecError(f'node id must be 0..{MAX_NODE_ID}, got {node_id!r}')
     return int(node_id) << CMD_ID_BITS | int(cmd)
 
 
-def split_id(can_id):
+def split_id(can_id) -> tuple:
     """``(node_id, cmd_id)`` of an 11-bit arbitration id."""
     return can_id >> CMD_ID_BITS, can_id & ((1 << CMD_ID_BITS) - 1)
 
@@ -163,13 +163,13 @@ class Heartbeat:
     CMD = Command.HEARTBEAT
     LAYOUT = '<IBBBx'  # u32 axis_error, u8 state, u8 procedure_result, u8 flags, pad
 
-    def pack(self):
+    def pack(self) -> bytes:
         """8 bytes; trajectory_done is bit 0 of byte 6, byte 7 reserved (0)."""
         return struct.pack(self.LAYOUT, self.axis_error, self.axis_state,
                            self.procedure_result, 1 if self.trajectory_done else 0)
 
     @classmethod
-    def unpack(cls, data):
+    def unpack(cls, data) -> 'Heartbeat':
         """Decode 8 (at least 7) bytes; other bits of byte 6 are ignored."""
         error, state, result, flags = _unpack('<IBBB', data, 'Heartbeat')
         return cls(error, state, result, bool(flags & 1))
@@ -181,12 +181,12 @@ class Estop:
 
     CMD = Command.ESTOP
 
-    def pack(self):
+    def pack(self) -> bytes:
         """No payload."""
         return b''
 
     @classmethod
-    def unpack(cls, data):
+    def unpack(cls, data) -> 'Estop':
         """Any payload is ignored."""
         return cls()
 
@@ -201,12 +201,12 @@ class GetError:
     CMD = Command.GET_ERROR
     LAYOUT = '<II'
 
-    def pack(self):
+    def pack(self) -> bytes:
         """8 bytes: u32 active_errors, u32 disarm_reason."""
         return struct.pack(self.LAYOUT, self.active_errors, self.disarm_reason)
 
     @classmethod
-    def unpack(cls, data):
+    def unpack(cls, data) -> 'GetError':
         """Decode 8 bytes."""
         return cls(*_unpack(cls.LAYOUT, data, 'Get_Error'))
 
@@ -220,12 +220,12 @@ class SetAxisState:
     CMD = Command.SET_AXIS_STATE
     LAYOUT = '<I'
 
-    def pack(self):
+    def pack(self) -> bytes:
         """4 bytes: u32 requested state."""
         return struct.pack(self.LAYOUT, self.requested_state)
 
     @classmethod
-    def unpack(cls, data):
+    def unpack(cls, data) -> 'SetAxisState':
         """Decode 4 (or 8 padded) bytes."""
         return cls(*_unpack(cls.LAYOUT, data, 'Set_Axis_State'))
 
@@ -240,12 +240,12 @@ class EncoderEstimates:
     CMD = Command.GET_ENCODER_ESTIMATES
     LAYOUT = '<ff'
 
-    def pack(self):
+    def pack(self) -> bytes:
         """8 bytes: f32 position [rev], f32 velocity [rev/s] (rounded to float32)."""
         return struct.pack(self.LAYOUT, self.pos_rev, self.vel_rev_s)
 
     @classmethod
-    def unpack(cls, data):
+    def unpack(cls, data) -> 'EncoderEstimates':
         """Decode 8 bytes."""
         return cls(*_unpack(cls.LAYOUT, data, 'Get_Encoder_Estimates'))
 
@@ -260,12 +260,12 @@ class SetControllerMode:
     CMD = Command.SET_CONTROLLER_MODE
     LAYOUT = '<II'
 
-    def pack(self):
+    def pack(self) -> bytes:
         """8 bytes: u32 control mode, u32 input mode."""
         return struct.pack(self.LAYOUT, self.control_mode, self.input_mode)
 
     @classmethod
-    def unpack(cls, data):
+    def unpack(cls, data) -> 'SetControllerMode':
         """Decode 8 bytes."""
         return cls(*_unpack(cls.LAYOUT, data, 'Set_Controller_Mode'))
 
@@ -279,14 +279,14 @@ class SetInputTorque:
     CMD = Command.SET_INPUT_TORQUE
     LAYOUT = '<f'
 
-    def pack(self):
+    def pack(self) -> bytes:
         """4 bytes: f32 torque [N m]; non-finite or out-of-float32-range values are refused."""
         if not math.isfinite(self.torque) or abs(self.torque) > 3.4e38:
             raise CodecError(f'Set_Input_Torque needs a finite float32, got {self.torque!r}')
         return struct.pack(self.LAYOUT, self.torque)
 
     @classmethod
-    def unpack(cls, data):
+    def unpack(cls, data) -> 'SetInputTorque':
         """Decode 4 (or 8 padded) bytes."""
         return cls(*_unpack(cls.LAYOUT, data, 'Set_Input_Torque'))
 
@@ -300,12 +300,12 @@ class ClearErrors:
     CMD = Command.CLEAR_ERRORS
     LAYOUT = '<B'
 
-    def pack(self):
+    def pack(self) -> bytes:
         """1 byte: u8 identify."""
         return struct.pack(self.LAYOUT, 1 if self.identify else 0)
 
     @classmethod
-    def unpack(cls, data):
+    def unpack(cls, data) -> 'ClearErrors':
         """Decode 1 byte; an empty payload (older masters) means identify = False."""
         return cls(bool(data[0])) if len(data) else cls()
 
@@ -320,12 +320,12 @@ class Torques:
     CMD = Command.GET_TORQUES
     LAYOUT = '<ff'
 
-    def pack(self):
+    def pack(self) -> bytes:
         """8 bytes: f32 target [N m], f32 estimate [N m]."""
         return struct.pack(self.LAYOUT, self.torque_target, self.torque_estimate)
 
     @classmethod
-    def unpack(cls, data):
+    def unpack(cls, data) -> 'Torques':
         """Decode 8 bytes."""
         return cls(*_unpack(cls.LAYOUT, data, 'Get_Torques'))
 
@@ -342,7 +342,7 @@ class Request:
     cmd: int
 
 
-def encode(node_id, message):
+def encode(node_id, message) -> can.Message:
     """The ``can.Message`` carrying ``message`` (a dataclass above or Request) to/from a node."""
     if isinstance(message, Request):
         size = struct.calcsize(getattr(MESSAGES.get(message.cmd), 'LAYOUT', '<Q'))
@@ -352,7 +352,7 @@ def encode(node_id, message):
                        is_extended_id=False, data=message.pack())
 
 
-def decode(frame):
+def decode(frame) -> tuple:
     """
     ``(node_id, message)`` of a received ``can.Message``.
 
@@ -376,7 +376,7 @@ def decode(frame):
 # + ACK slot 1 + ACK delimiter 1 + EOF 7 + interframe space 3 = 47 + 8n, plus the stuff
 # bits: at most one per 4 bits after the first of the 34 + 8n bits from SOF to the CRC,
 # i.e. floor((33 + 8n) / 4). n = 8: 111 nominal, 135 worst case.
-def frame_bits(data_bytes, stuffing=True):
+def frame_bits(data_bytes, stuffing=True) -> int:
     """Bits one classic 11-bit-id frame with ``data_bytes`` occupies (worst-case stuffing)."""
     bits = 47 + 8 * data_bytes
     return bits + ((33 + 8 * data_bytes) // 4 if stuffing else 0)
@@ -408,26 +408,26 @@ class AxisScaling:
             if getattr(self, name) not in (1, -1):
                 raise ValueError(f'{name} must be 1 or -1, got {getattr(self, name)!r}')
 
-    def position(self, rev):
+    def position(self, rev) -> float:
         """Rig angle [rad] of a drive position [rev]."""
         return 2.0 * math.pi * rev * self.direction / self.gear_ratio
 
-    def velocity(self, rev_s):
+    def velocity(self, rev_s) -> float:
         """Rig speed [rad/s] of a drive velocity [rev/s]."""
         return 2.0 * math.pi * rev_s * self.direction / self.gear_ratio
 
-    def effort(self, torque):
+    def effort(self, torque) -> float:
         """Rig effort [N m] of a drive torque [N m at the motor]."""
         return self.torque_sign * self.direction * self.gear_ratio * torque
 
-    def drive_position(self, theta):
+    def drive_position(self, theta) -> float:
         """Drive position [rev] of a rig angle [rad]."""
         return theta * self.gear_ratio * self.direction / (2.0 * math.pi)
 
-    def drive_velocity(self, omega):
+    def drive_velocity(self, omega) -> float:
         """Drive velocity [rev/s] of a rig speed [rad/s]."""
         return omega * self.gear_ratio * self.direction / (2.0 * math.pi)
 
-    def drive_torque(self, effort):
+    def drive_torque(self, effort) -> float:
         """Drive torque [N m at the motor] that produces the rig effort [N m]."""
         return effort * self.torque_sign * self.direction / self.gear_ratio

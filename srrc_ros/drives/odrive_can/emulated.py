@@ -38,7 +38,7 @@ class ODriveCanEmulatedDrive(ODriveCanDrive):
            for key in PLANT_ERROR_KEYS},
     }
 
-    def __init__(self, rig, options, clock_ns, bus_factory=None):
+    def __init__(self, rig, options, clock_ns, bus_factory=None) -> None:
         """Validate options, scale the emulated plant; nothing is opened yet."""
         super().__init__(rig, options, clock_ns, bus_factory=bus_factory)
         self.supports_lockstep = self.settings['interface'] == 'virtual'
@@ -53,7 +53,7 @@ class ODriveCanEmulatedDrive(ODriveCanDrive):
         self.emulator = None
 
     @classmethod
-    def check_options(cls, options):
+    def check_options(cls, options) -> dict:
         """The hardware checks, then the emulator's; ConfigError names the bad option."""
         values = super().check_options(options)
 
@@ -75,11 +75,11 @@ class ODriveCanEmulatedDrive(ODriveCanDrive):
         return values
 
     # ---------------------------------------------------------------------------- hooks
-    def time_ns(self):
+    def time_ns(self) -> int:
         """Simulated backend time [ns]: ``k T_s`` after k calls of ``advance()``."""
         return self.sample_index * self.rig.period_ns
 
-    def start_receiving(self):
+    def start_receiving(self) -> None:
         """Start the emulator on a bus of its own and take its first frames (no thread)."""
         s = self.settings
         self.emulator_bus = self.open_bus()
@@ -93,17 +93,17 @@ class ODriveCanEmulatedDrive(ODriveCanDrive):
         self.emulator.publish()
         self.drain()
 
-    def poll_peer(self):
+    def poll_peer(self) -> None:
         """The emulator handles the frames sent to it so far."""
         if self.emulator is not None:
             self.emulator.poll()
 
-    def collect(self):
+    def collect(self) -> None:
         """Handle the frames the emulator has sent (nothing else receives them)."""
         if self.emulator is not None:
             self.drain()
 
-    def step(self):
+    def step(self) -> None:
         """One period: the emulator moves, its frames are handled, then the fault checks."""
         if self.emulator is None:
             return
@@ -114,7 +114,7 @@ class ODriveCanEmulatedDrive(ODriveCanDrive):
             self.await_encoders()
         self.check_faults()
 
-    def release_peer(self):
+    def release_peer(self) -> None:
         """Shut the emulator's bus down and forget the emulator."""
         if self.emulator_bus is not None:
             self.emulator_bus.shutdown()

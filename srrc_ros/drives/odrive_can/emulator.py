@@ -38,7 +38,7 @@ AXES = ('motor', 'load')
 class EmulatedAxis:
     """State of one emulated ODrive axis (drive units: rev, rev/s, N m at the motor)."""
 
-    def __init__(self, name, node_id, scaling):
+    def __init__(self, name, node_id, scaling) -> None:
         self.name = name
         self.node_id = node_id
         self.scaling = scaling
@@ -60,12 +60,12 @@ class EmulatedAxis:
         self.sticky_error = 0  # bits Clear_Errors cannot clear (a fault still present)
 
     @property
-    def torque_active(self):
+    def torque_active(self) -> bool:
         """True when a torque command acts on the plant."""
         return (self.state == AxisState.CLOSED_LOOP_CONTROL
                 and self.control_mode == ControlMode.TORQUE_CONTROL)
 
-    def disarm(self, error):
+    def disarm(self, error) -> None:
         """Go idle with ``error`` bits set (what an ODrive does on an error)."""
         self.error |= int(error)
         self.disarm_reason = self.error
@@ -95,7 +95,7 @@ class ODriveEmulator:
 
     def __init__(self, bus, rig, motor_node_id=0, load_node_id=1, motor_scaling=None,
                  load_scaling=None, heartbeat_period=0.1, encoder_period=None,
-                 torques_period=None, watchdog_timeout=0.0, heartbeat_on_change=True):
+                 torques_period=None, watchdog_timeout=0.0, heartbeat_on_change=True) -> None:
         if motor_node_id == load_node_id:
             raise ValueError('motor and load node ids must differ')
         self.bus = bus
@@ -127,12 +127,12 @@ class ODriveEmulator:
 
     # ----------------------------------------------------------------------------- time
     @property
-    def time_s(self):
+    def time_s(self) -> float:
         """Emulated time [s]: periods stepped times T_s."""
         return self.step_index * self.rig.T_s
 
     # ------------------------------------------------------------------------- frames in
-    def poll(self):
+    def poll(self) -> None:
         """Handle every frame already received (never blocks)."""
         with self.lock:
             while True:
@@ -144,7 +144,7 @@ class ODriveEmulator:
                     return
                 self.handle(frame)
 
-    def handle(self, frame):
+    def handle(self, frame) -> None:
         """Act on one received frame (commands, RTR requests); others are ignored."""
         with self.lock:
             if self.silent or frame.is_error_frame or frame.is_extended_id:
@@ -179,7 +179,7 @@ class ODriveEmulator:
                 axis.disarm(AxisError.ESTOP_REQUESTED)
                 self.state_changed(axis)
 
-    def request_state(self, axis, state):
+    def request_state(self, axis, state) -> None:
         """Set_Axis_State: IDLE always works; CLOSED_LOOP only without errors."""
         if state == AxisState.IDLE:
             axis.state = AxisState.IDLE
@@ -197,12 +197,12 @@ class ODriveEmulator:
             axis.procedure_result = 13  # INVALID_STATE: calibration is not emulated
         self.state_changed(axis)
 
-    def state_changed(self, axis):
+    def state_changed(self, axis) -> None:
         """Send a heartbeat now if configured to (state or error changed)."""
         if self.heartbeat_on_change:
             self.send_heartbeat(axis)
 
-    def answer(self, axis, cmd):
+    def answer(self, axis, cmd) -> None:
         """Answer an RTR request."""
         if cmd == codec.Command.HEARTBEAT:
             self.send_heartbeat(axis, forced=True)
@@ -214,7 +214,7 @@ class ODriveEmulator:
             self.send(axis, self.torques(axis))
 
     # ------------------------------------------------------------------------ frames out
-    def send(self, axis, message):
+    def send(self, axis, message) -> None:
         """Send one message from ``axis`` (nothing while silent); bus errors are counted."""
         if self.silent:
             return
@@ -224,19 +224,19 @@ class ODriveEmulator:
         except can.CanError:
             self.send_errors += 1
 
-    def send_heartbeat(self, axis, forced=False):
+    def send_heartbeat(self, axis, forced=False) -> None:
         """Send the axis heartbeat unless heartbeat loss is injected."""
         if axis.heartbeat_lost and not forced:
             return
         self.send(axis, codec.Heartbeat(axis.error, int(axis.state), axis.procedure_result,
                                         True))
 
-    def torques(self, axis):
+    def torques(self, axis) -> codec.Torques:
         """Get_Torques of an axis: target and estimate (the torque applied last period)."""
         target = axis.input_torque if axis.torque_active else 0.0
         return codec.Torques(target, axis.torque_applied)
 
-    def send_encoder(self, axis):
+    def send_encoder(self, axis) -> None:
         """Send (or drop, or hold back) the axis encoder estimates."""
         if axis.encoder_drop:
             axis.encoder_drop -= 1 if axis.encoder_drop > 0 else 0
@@ -246,12 +246,12 @@ class ODriveEmulator:
         else:
             self.send(axis, axis.encoder)
 
-    def release_delayed(self, axis):
+    def release_delayed(self, axis) -> None:
         """Send held-back encoder frames whose time has come."""
         while axis.delayed and axis.delayed[0][0] <= self.step_index:
             self.send(axis, axis.delayed.popleft()[1])
 
-    def publish(self, heartbeat=True):
+    def publish(self, heartbeat=True) -> None:
         """Send the cyclic frames of the current sample now (e.g. at start)."""
         with self.lock:
             for axis in self.axes.values():
@@ -261,7 +261,7 @@ class ODriveEmulator:
                     self.send_heartbeat(axis)
 
     # --------------------------------------------------------------------------- physics
-    def measure(self):
+    def measure(self) -> None:
         """Sample the encoders once (TwoInertiaPlant.measure) into drive units."""
         theta_M, theta_L, omega_M, omega_L = (float(v) for v in self.plant.measure())
         for axis, theta, omega in ((self.axes['motor'], theta_M, omega_M),
@@ -269,7 +269,7 @@ class ODriveEmulator:
             axis.encoder = codec.EncoderEstimates(axis.scaling.drive_position(theta),
                                                   axis.scaling.drive_velocity(omega))
 
-    def step_period(self):
+    def step_period(self) -> float:
         """
         Handle received frames, integrate one T_s, sample encoders, send due frames.
 
@@ -299,7 +299,7 @@ class ODriveEmulator:
                     self.send_heartbeat(axis)
             return self.time_s
 
-    def check_watchdog(self):
+    def check_watchdog(self) -> None:
         """Disarm axes in closed loop that had no torque command for watchdog_timeout."""
         if not self.watchdog_timeout:
             return
@@ -310,12 +310,12 @@ class ODriveEmulator:
                 self.state_changed(axis)
 
     # ------------------------------------------------------------------- fault injection
-    def lose_heartbeat(self, axis, lost=True):
+    def lose_heartbeat(self, axis, lost=True) -> None:
         """Stop (or resume) the cyclic heartbeats of ``axis`` ('motor' or 'load')."""
         with self.lock:
             self.axes[axis].heartbeat_lost = lost
 
-    def set_axis_error(self, axis, code=AxisError.DRV_FAULT, sticky=False):
+    def set_axis_error(self, axis, code=AxisError.DRV_FAULT, sticky=False) -> None:
         """Raise error bits ``code`` on ``axis``: it disarms and goes idle.
 
         ``sticky`` errors come back at once after Clear_Errors (the cause is still there).
@@ -326,22 +326,22 @@ class ODriveEmulator:
             self.axes[axis].disarm(code)
             self.state_changed(self.axes[axis])
 
-    def drop_encoder(self, axis, count=None):
+    def drop_encoder(self, axis, count=None) -> None:
         """Drop the next ``count`` encoder frames of ``axis`` (None: all until cleared)."""
         with self.lock:
             self.axes[axis].encoder_drop = -1 if count is None else int(count)
 
-    def delay_encoder(self, axis, periods):
+    def delay_encoder(self, axis, periods) -> None:
         """Hold every encoder frame of ``axis`` back by ``periods`` control periods."""
         with self.lock:
             self.axes[axis].encoder_delay = int(periods)
 
-    def go_silent(self, silent=True):
+    def go_silent(self, silent=True) -> None:
         """Stop answering and sending anything (a drive cut off the bus); physics go on."""
         with self.lock:
             self.silent = silent
 
-    def inject_bus_off(self):
+    def inject_bus_off(self) -> None:
         """Send a SocketCAN-style bus-off error frame (what an interface reports on bus off)."""
         with self.lock:
             try:
@@ -350,7 +350,7 @@ class ODriveEmulator:
             except can.CanError:
                 self.send_errors += 1
 
-    def clear_faults(self):
+    def clear_faults(self) -> None:
         """Undo every injected fault (errors stay until Clear_Errors, as on a drive)."""
         with self.lock:
             self.silent = False
@@ -361,22 +361,22 @@ class ODriveEmulator:
                 axis.encoder_delay = 0
 
     # ----------------------------------------------------------------------- inspection
-    def axis_state(self, axis):
+    def axis_state(self, axis) -> AxisState:
         """Current AxisState of ``axis``."""
         return AxisState(self.axes[axis].state)
 
-    def input_torque(self, axis):
+    def input_torque(self, axis) -> float:
         """Torque [N m at the motor] ``axis`` currently applies (0 unless closed loop)."""
         target = self.axes[axis]
         return target.input_torque if target.torque_active else 0.0
 
-    def safe(self):
+    def safe(self) -> bool:
         """True when both axes are idle with zero torque."""
         return all(a.state == AxisState.IDLE and self.input_torque(a.name) == 0.0
                    for a in self.axes.values())
 
     # ------------------------------------------------------------------- realtime thread
-    def start(self):
+    def start(self) -> None:
         """Run against the wall clock on a thread: frames handled as they come, T_s steps."""
         if self.thread is not None:
             return
@@ -385,7 +385,7 @@ class ODriveEmulator:
         self.thread = threading.Thread(target=self.run, name='odrive-emulator', daemon=True)
         self.thread.start()
 
-    def run(self):
+    def run(self) -> None:
         """Thread body: receive until the next period boundary, then step."""
         period = self.rig.T_s
         deadline = time.monotonic() + period
@@ -406,7 +406,7 @@ class ODriveEmulator:
                 self.overruns += 1
                 deadline = time.monotonic() + period
 
-    def stop(self):
+    def stop(self) -> None:
         """Stop the thread (if running)."""
         if self.thread is None:
             return
