@@ -96,3 +96,17 @@ def test_select_messages_and_remaps(tmp_path):
     assert replay.parse_remaps(['a:=/b/c']) == {'/a': '/b/c'}
     with pytest.raises(ValueError):
         replay.parse_remaps(['nonsense'])
+
+
+def test_a_topic_nobody_subscribes_to_is_named_before_the_replay(tmp_path):
+    bag = tmp_path / 'unheard'
+    make_bag(bag)
+    proc = helpers.start_module('srrc_ros.tools.replay', str(bag), '--rate', '0', '--wait',
+                                '0.5', '--clock-hz', '0', '--remap',
+                                '/rig/joint_states:=/nobody/joint_states')
+    proc.wait(timeout=60)
+    out = helpers.process_output(proc)
+    proc.log_path.unlink(missing_ok=True)
+    assert proc.returncode == 0, out
+    [warning] = [line for line in out.splitlines() if 'warning' in line]
+    assert 'still unmatched: /nobody/joint_states, /rig/motor_torque_command' in warning, out

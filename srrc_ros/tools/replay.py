@@ -119,20 +119,29 @@ class Replayer:
         self.clock_pub = node.create_publisher(Clock, '/clock', 10) if clock_hz > 0 else None
         self.published = {t: 0 for t in self.publishers}
 
-    def wait_for_subscribers(self, timeout_s) -> bool:
-        """Wait until every publisher has a subscriber; returns whether so within timeout_s.
+    def unmatched(self) -> list:
+        """Topics (as published) without a subscriber; a lockstep answer without a publisher."""
+        missing = [self.remap.get(t, t) for t, p in self.publishers.items()
+                   if p.get_subscription_count() == 0]
+        answers = getattr(self, 'answer_subscription', None)
+        if answers is not None and answers.get_publisher_count() == 0:
+            missing.append(f'{self.answer_topic} (no publisher)')
+        return missing
 
-        In lockstep replay the answer subscription must have a publisher, too.
+    def wait_for_subscribers(self, timeout_s) -> list:
+        """
+        Wait up to ``timeout_s`` until every publisher has a subscriber.
+
+        In lockstep replay the answer subscription must have a publisher, too. Returns what
+        is still unmatched then (:meth:`unmatched`; empty when all matched).
         """
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            answers = getattr(self, 'answer_subscription', None)
-            if all(p.get_subscription_count() > 0 for p in self.publishers.values()) and (
-                    answers is None or answers.get_publisher_count() > 0):
+            if not self.unmatched():
                 time.sleep(0.2)   # let the reliable endpoints finish matching
-                return True
+                return []
             time.sleep(0.02)
-        return False
+        return self.unmatched()
 
     def expect_answers(self, answer_topic, msg_class=JointState) -> None:
         """Subscribe to the answers of lockstep replay (call before wait_for_subscribers)."""
@@ -376,7 +385,11 @@ def main(argv=None) -> int:
                             parse_remaps(args.remap), args.clock_hz, not args.quiet)
         if args.lockstep:
             replayer.expect_answers('/' + args.lockstep.lstrip('/'))
-        replayer.wait_for_subscribers(2.0 if args.wait is None else args.wait)
+        wait_s = 2.0 if args.wait is None else args.wait
+        unmatched = replayer.wait_for_subscribers(wait_s)
+        if unmatched:
+            print(f'srrc-replay: warning: after {wait_s:g} s still unmatched: '
+                  f'{", ".join(unmatched)}; replaying anyway', file=sys.stderr, flush=True)
         while True:
             if args.lockstep:
                 unanswered += replayer.run_lockstep(args.lockstep_timeout)[1]
