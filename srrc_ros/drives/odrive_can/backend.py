@@ -285,14 +285,12 @@ class ODriveCanDrive(DriveBackend):
             return
         if frame.is_extended_id or frame.is_remote_frame:
             return
-        node_id, _ = codec.split_id(frame.arbitration_id)
-        axis = self.by_node.get(node_id)
-        if axis is None:
-            return
         try:
-            _, message = codec.decode(frame)
+            axis, message = codec.decode_for(frame, self.by_node)
         except codec.CodecError:
             self.counters['bad_frames'] += 1
+            return
+        if axis is None:
             return
         now = self.time_ns()
         if isinstance(message, codec.EncoderEstimates):

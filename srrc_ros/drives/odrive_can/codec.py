@@ -371,6 +371,19 @@ def decode(frame) -> tuple:
     return node_id, (cls.unpack(frame.data) if cls else None)
 
 
+def decode_for(frame, by_node) -> tuple:
+    """
+    ``(by_node[node_id], message)`` of a frame for one of the nodes in ``by_node``.
+
+    ``(None, None)`` for a frame to another node; :func:`decode` for the rest (it raises
+    CodecError for a frame that is not valid CAN Simple).
+    """
+    target = by_node.get(split_id(frame.arbitration_id)[0])
+    if target is None:
+        return None, None
+    return target, decode(frame)[1]
+
+
 # Classic CAN (2.0A, 11-bit id) frame length on the wire, in bits, for n data bytes:
 # SOF 1 + id 11 + RTR 1 + IDE 1 + r0 1 + DLC 4 + data 8n + CRC 15 + CRC delimiter 1
 # + ACK slot 1 + ACK delimiter 1 + EOF 7 + interframe space 3 = 47 + 8n, plus the stuff

@@ -149,13 +149,11 @@ class ODriveEmulator:
         with self.lock:
             if self.silent or frame.is_error_frame or frame.is_extended_id:
                 return
-            node_id, cmd = codec.split_id(frame.arbitration_id)
-            axis = self.by_node.get(node_id)
-            if axis is None:
-                return
             try:
-                _, message = codec.decode(frame)
+                axis, message = codec.decode_for(frame, self.by_node)
             except codec.CodecError:
+                return
+            if axis is None:
                 return
             axis.frames_received += 1
             if isinstance(message, codec.Request):
