@@ -4,6 +4,7 @@ The environment is set at import time, before any test module can import rclpy, 
 rclpy in this process and every subprocess started by the suite inherits it.
 """
 
+import contextlib
 import os
 import random
 
@@ -44,18 +45,33 @@ def start_module_process(ros_env):
     env=None)``; returns a ``subprocess.Popen`` with ``log_path`` (see helpers.process_output).
     At teardown every process still running gets SIGINT, then SIGKILL.
     """
+    with started_processes() as started:
+        yield lambda module, *args, env=None, cwd=None: started(helpers.start_module(
+            module, *args, env=env if env is not None else ros_env, cwd=cwd))
+
+
+@pytest.fixture
+def start_command_process():
+    """Start ``argv`` (helpers.start_command) in the background; stopped at teardown."""
+    with started_processes() as started:
+        yield lambda argv: started(helpers.start_command(argv))
+
+
+@contextlib.contextmanager
+def started_processes():
+    """Yield ``started(proc) -> proc``; every process registered is stopped on exit."""
     procs = []
 
-    def start(module, *args, env=None, cwd=None):
-        env = env if env is not None else ros_env
-        proc = helpers.start_module(module, *args, env=env, cwd=cwd)
+    def started(proc):
         procs.append(proc)
         return proc
 
-    yield start
-    for proc in reversed(procs):
-        helpers.stop_process(proc)
-        proc.log_path.unlink(missing_ok=True)
+    try:
+        yield started
+    finally:
+        for proc in reversed(procs):
+            helpers.stop_process(proc)
+            proc.log_path.unlink(missing_ok=True)
 
 
 @pytest.fixture

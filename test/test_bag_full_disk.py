@@ -77,22 +77,6 @@ def small_disk(tmp_path):
         yield Disk(tmp_path / 'disk', None if mounted else DISK_BYTES)
 
 
-@pytest.fixture
-def processes():
-    """Start commands (helpers.start_command); every one is stopped at teardown."""
-    started = []
-
-    def start(argv):
-        proc = helpers.start_command(argv)
-        started.append(proc)
-        return proc
-
-    yield start
-    for proc in reversed(started):
-        helpers.stop_process(proc)
-        proc.log_path.unlink(missing_ok=True)
-
-
 def read_frames_rosbags(bag):
     """``{topic: [frame_id as int]}`` of every JointState, decoded by rosbags."""
     frames = {}
@@ -140,14 +124,15 @@ def error_lines(output):
     return [line for line in output.splitlines() if 'ERROR' in line or 'error:' in line]
 
 
-def test_recorder_on_full_disk_stops_cleanly_and_keeps_whole_chunks(small_disk, processes):
+def test_recorder_on_full_disk_stops_cleanly_and_keeps_whole_chunks(small_disk,
+                                                                   start_command_process):
     bag = small_disk.path / 'run'
-    rec = processes(small_disk.recorder_argv(
+    rec = start_command_process(small_disk.recorder_argv(
         '--ros-args', '-r', '__ns:=/full', '-p', f'bag_path:={bag}',
         '-p', 'chunk_period_s:=0.2'))
     assert helpers.wait_for_output(rec, 'recording', timeout=30), helpers.process_output(rec)
-    publisher = processes([sys.executable, BAG_PUBLISHER, '/full', ','.join(TOPICS), 1000, 6,
-                           '--partial'])
+    publisher = start_command_process([sys.executable, BAG_PUBLISHER, '/full', ','.join(TOPICS),
+                                       1000, 6, '--partial'])
     publisher.wait(timeout=90)
     sent = json.loads([x for x in helpers.process_output(publisher).splitlines()
                        if x.startswith('{')][-1])['counts']
@@ -459,9 +444,9 @@ class GraphNodes:
         self.rclpy.try_shutdown(context=self.context)
 
 
-def test_recorder_waits_visibly_and_the_bag_names_what_it_lacks(tmp_path, processes):
+def test_recorder_waits_visibly_and_the_bag_names_what_it_lacks(tmp_path, start_command_process):
     bag = tmp_path / 'lacking'
-    rec = processes([sys.executable, '-m', 'srrc_ros.nodes.recorder', '--ros-args',
+    rec = start_command_process([sys.executable, '-m', 'srrc_ros.nodes.recorder', '--ros-args',
                      '-r', '__ns:=/lack', '-p', f'bag_path:={bag}',
                      '-p', 'match_timeout_s:=4.0', '-p', 'param_timeout_s:=2.0'])
     assert helpers.wait_for_output(rec, 'recording', timeout=30), helpers.process_output(rec)

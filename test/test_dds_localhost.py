@@ -178,20 +178,21 @@ def test_checker_flags_localhost_discovery_range():
     assert non_loopback(sockets), sockets
 
 
-def _start_udp_binder(host):
-    return start_command([sys.executable, '-c', UDP_ANY, '60', host], env=make_ros_env())
+def binder_sockets(host):
+    """The UDP sockets of a process that binds one UDP socket to ``host``."""
+    proc = start_command([sys.executable, '-c', UDP_ANY, '60', host], env=make_ros_env())
+    try:
+        assert wait_for_output(proc, 'ready', timeout=30), process_output(proc)
+        return udp_sockets(proc.pid)
+    finally:
+        stop_process(proc)
+        proc.log_path.unlink(missing_ok=True)
 
 
 @pytest.mark.parametrize('host, flagged', [('0.0.0.0', True), ('127.0.0.1', False)])
 def test_checker_flags_wildcard_bind(host, flagged):
     """Positive control: the same check catches a socket bound to 0.0.0.0."""
-    proc = _start_udp_binder(host)
-    try:
-        assert wait_for_output(proc, 'ready', timeout=30), process_output(proc)
-        sockets = udp_sockets(proc.pid)
-    finally:
-        stop_process(proc)
-        proc.log_path.unlink(missing_ok=True)
+    sockets = binder_sockets(host)
     assert len(sockets) == 1, sockets
     assert bool(non_loopback(sockets)) is flagged, sockets
 
@@ -199,11 +200,4 @@ def test_checker_flags_wildcard_bind(host, flagged):
 def test_checker_flags_ipv6_wildcard_bind():
     if not socket.has_ipv6 or not Path('/proc/net/udp6').exists():
         pytest.skip('no IPv6 on this machine')
-    proc = _start_udp_binder('::')
-    try:
-        assert wait_for_output(proc, 'ready', timeout=30), process_output(proc)
-        sockets = udp_sockets(proc.pid)
-    finally:
-        stop_process(proc)
-        proc.log_path.unlink(missing_ok=True)
-    assert non_loopback(sockets), sockets
+    assert non_loopback(binder_sockets('::')), binder_sockets
