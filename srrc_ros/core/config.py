@@ -16,60 +16,78 @@ under ``/**`` (``rig``, ``control``); node sections under ``/**/<node>``::
       ros__parameters: {disturbance: {type: step, start: 0.5, amplitude: 2.0}}
 """
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, make_dataclass
 import fnmatch
-import math
 
 import yaml
 
-from srrc_ros.core.controllers import controller_class, DEFAULT_TYPE
-from srrc_ros.core.design import INTEGRAL_RATIO, is_auto
+from srrc_ros.core.controllers import controller_class, CONTROLLERS, DEFAULT_TYPE
+from srrc_ros.core.controllers.params import check_fields, section_class, Spec
+from srrc_ros.core.controllers.rrc import FEEDBACK_SIGNALS  # noqa: F401 (re-exported)
 from srrc_ros.core.profiles import Profile
 from srrc_ros.core.rig import check_non_negative, ConfigError, reject_unknown, RigParams
 
-FEEDBACK_SIGNALS = ('motor', 'load')
+# The ``control`` section, derived from the controllers' own tables (docs/architecture.md §9):
+# the specs of a controller without a SECTION ('rrc') sit at the top (``control.K``), each
+# other controller's under its section (``control.pid.K_p``); ``type`` is everyone's.
+TYPE_SPEC = Spec('type', DEFAULT_TYPE, 'controller (core.controllers): one of the registered '
+                 'types; set at start-up')
+_CLASSES = list(dict.fromkeys(CONTROLLERS.values()))
+CONTROL_SPECS = tuple(spec for cls in _CLASSES if cls.SECTION is None
+                      for spec in cls.PARAMS) + (TYPE_SPEC,)
+CONTROL_SECTIONS = {
+    cls.SECTION: section_class(f'{cls.__name__}Settings', cls.SECTION, cls.PARAMS,
+                               f'The ``control.{cls.SECTION}`` section ({cls.__name__}).')
+    for cls in _CLASSES if cls.SECTION is not None}
+_ControlFields = make_dataclass(
+    '_ControlFields',
+    [(s.name, object, field(default=s.core_default)) for s in CONTROL_SPECS]
+    + [(name, object, field(default_factory=klass)) for name, klass in CONTROL_SECTIONS.items()],
+    frozen=True)
 
 
 @dataclass(frozen=True)
-class ControlSettings:
+class ControlSettings(_ControlFields):
     """
-    The ``control`` section: what the user chose; NaN/'auto' fields are designed (III.E).
+    The ``control`` section: what the user chose; NaN/'auto' fields are designed.
 
-    ``K`` resonance ratio gain; ``T_q`` [s] or ``omega_q_ratio`` (omega_q in units of omega_a)
-    for the observer; ``K_p``, ``K_i``, ``b``, ``T_omega`` [s], ``integral_ratio`` for the
-    PI (eq. 17, 18); ``feedback`` 'motor' or 'load' speed; ``type`` the controller
-    (core.controllers.CONTROLLERS; 'rrc' is Fig. 4 with the gain K).
+    Its fields are the controllers' parameter tables (core.controllers.params.Spec): for
+    'rrc' at the top, ``K`` resonance ratio gain; ``T_q`` [s] or ``omega_q_ratio`` (omega_q
+    in units of omega_a) for the observer; ``K_p``, ``K_i``, ``b``, ``T_omega`` [s],
+    ``integral_ratio`` for the PI (eq. 17, 18); ``feedback`` 'motor' or 'load' speed; one
+    sub-settings object per sectioned controller (``pid``, ``lq``); ``type`` the controller
+    (core.controllers.CONTROLLERS). Every value is checked against its spec when built.
     """
-
-    K: float = 5.0
-    T_q: float = math.nan
-    omega_q_ratio: float = math.nan
-    K_p: float = math.nan
-    K_i: float = math.nan
-    b: float = 0.5
-    T_omega: float = math.nan
-    integral_ratio: float = INTEGRAL_RATIO
-    feedback: str = 'motor'
-    type: str = DEFAULT_TYPE
 
     def __post_init__(self):
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name not in ('feedback', 'type') and is_auto(value):
-                object.__setattr__(self, f.name, math.nan)
-        if self.feedback not in FEEDBACK_SIGNALS:
-            raise ConfigError(
-                f'control.feedback must be one of {FEEDBACK_SIGNALS}, got {self.feedback!r}')
+        check_fields(self, CONTROL_SPECS[:-1], 'control.')
+        for name, klass in CONTROL_SECTIONS.items():
+            value = getattr(self, name)
+            if not isinstance(value, klass):
+                object.__setattr__(self, name, klass.from_dict(value))
         controller_class(self.type)  # ConfigError naming the valid types
 
     @classmethod
     def from_dict(cls, values) -> 'ControlSettings':
-        """Build from the ``control`` mapping; unknown keys are rejected."""
-        reject_unknown('control', values, [f.name for f in fields(cls)])
-        return cls(**values)
+        """
+        Build from the ``control`` mapping; unknown keys are rejected.
+
+        Nested (``{'pid': {'K_p': 1.0}}``) and dotted (``{'pid.K_p': 1.0}``) keys are both
+        read.
+        """
+        nested = {}
+        for key, value in values.items():
+            head, dot, rest = str(key).partition('.')
+            if dot and head in CONTROL_SECTIONS:
+                nested.setdefault(head, {})[rest] = value
+            else:
+                nested[key] = value
+        reject_unknown('control', nested,
+                       [s.name for s in CONTROL_SPECS] + list(CONTROL_SECTIONS))
+        return cls(**nested)
 
     def to_dict(self) -> dict:
-        """Return the settings as a plain dict (NaN where the design procedure decides)."""
+        """The settings as a plain nested dict (NaN where the design procedure decides)."""
         return asdict(self)
 
     def design(self, rig) -> object:

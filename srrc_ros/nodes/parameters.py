@@ -15,20 +15,21 @@ strict), so :func:`float_overrides` turns them into floats that the node gets as
 """
 
 from dataclasses import dataclass, fields
-import difflib
 import importlib
 import math
 
 from srrc_ros import graph
 from srrc_ros.core.config import (
+    CONTROL_SECTIONS,
+    CONTROL_SPECS,
     ControlSettings,
-    FEEDBACK_SIGNALS,
     flatten,
     node_parameters,
     read_parameter_files,
     unflatten,
 )
-from srrc_ros.core.controllers import CONTROLLERS, DEFAULT_TYPE
+from srrc_ros.core.controllers import CONTROLLERS
+from srrc_ros.core.controllers.params import hint, is_number, list_problem, Spec  # noqa: F401
 from srrc_ros.core.profiles import Profile, PROFILE_TYPES
 from srrc_ros.core.rig import ConfigError, RigParams
 
@@ -41,22 +42,23 @@ RCLPY_PREFIXES = ('qos_overrides.',)
 
 
 @dataclass(frozen=True)
-class Param:
+class Param(Spec):
     """
-    One declared parameter: name, default, description and the range rclpy enforces.
+    One declared parameter: a core Spec (name, default, description, range) plus rclpy's part.
 
     ``auto`` parameters take a number or the string 'auto' (dynamic typing); arrays take
-    numbers of either type. ``choices`` lists the valid strings of a string parameter.
+    numbers of either type. ``choices`` lists the valid strings of a string parameter;
+    ``read_only`` ones are set at start-up only. ``problem`` (the check) is Spec's.
     """
 
-    name: str
-    default: object
-    description: str
-    low: float = None
-    high: float = None
     read_only: bool = False
-    auto: bool = False
-    choices: tuple = None
+
+    @classmethod
+    def from_spec(cls, spec, prefix='', **changes) -> 'Param':
+        """The Param of a core Spec, named ``prefix + spec.name``."""
+        values = {f.name: getattr(spec, f.name) for f in fields(Spec)}
+        values.update(name=prefix + spec.name, **changes)
+        return cls(**values)
 
     def descriptor(self):
         """The rclpy ParameterDescriptor of this parameter."""
@@ -85,59 +87,6 @@ class Param:
                                else ParameterType.PARAMETER_DOUBLE_ARRAY)
         return descriptor
 
-    def problem(self, value):
-        """Why ``value`` does not fit this parameter (a phrase), or None when it does."""
-        default = self.default
-        if self.auto:
-            if value == 'auto' or is_number(value):
-                return None
-            return f"must be a number or 'auto', got {value!r}"
-        if isinstance(default, list):
-            return list_problem(default, value)
-        if isinstance(default, bool):
-            return None if isinstance(value, bool) else f'must be true or false, got {value!r}'
-        if isinstance(default, (int, float)):
-            integer = isinstance(default, int)
-            if not (isinstance(value, int) if integer else is_number(value)) or isinstance(
-                    value, bool):
-                return f"must be {'an integer' if integer else 'a number'}, got {value!r}"
-            if self.low is not None and not self.low <= value <= self.high:
-                return f'must be in [{self.low:g}, {self.high:g}], got {value!r}'
-            return None
-        if isinstance(default, str):
-            if not isinstance(value, str):
-                return f'must be a string, got {value!r}'
-            if self.choices is not None and value not in self.choices:
-                return (f'must be one of {list(self.choices)}, got {value!r}'
-                        f'{hint(value, self.choices)}')
-        return None
-
-
-def is_number(value):
-    """True for an int or float that is not a bool."""
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-def list_problem(default, value):
-    """Why ``value`` does not fit an array parameter with ``default``, or None."""
-    if not isinstance(value, list):
-        return f'must be a list, got {value!r}'
-    numeric = not default or not isinstance(default[0], str)
-    if numeric and not all(is_number(v) for v in value):
-        return f'must be a list of numbers, got {value!r}'
-    if not numeric and not all(isinstance(v, str) for v in value):
-        return f'must be a list of strings, got {value!r}'
-    if len({type(v) for v in value}) > 1:
-        return f'mixes integers and floats (ROS arrays have one type: write 0.0, not 0), ' \
-               f'got {value!r}'
-    return None
-
-
-def hint(name, candidates):
-    """`` (did you mean `x`?)`` with the closest of ``candidates`` (empty if none)."""
-    closest = difflib.get_close_matches(str(name), list(candidates), n=1, cutoff=0.0)
-    return f' (did you mean `{closest[0]}`?)' if closest else ''
-
 
 RIG_DESCRIPTIONS = {
     'J_M0': 'motor inertia [kg m^2] (required)', 'J_L': 'load inertia [kg m^2] (required)',
@@ -152,22 +101,27 @@ RIG_DESCRIPTIONS = {
 RIG_PARAMS = [Param(f'rig.{f.name}', math.nan if f.name in ('J_M0', 'J_L', 'K_s') else f.default,
                     RIG_DESCRIPTIONS[f.name], read_only=True) for f in fields(RigParams)]
 
-CONTROL_PARAMS = [
-    Param('control.K', 5.0, 'resonance ratio gain K = R/R0 (0 DOB, 1 none, >1 RRC)', 0.0, 1e3),
-    Param('control.T_q', 'auto', 'observer time constant [s]; auto = eq. 15', auto=True),
-    Param('control.omega_q_ratio', 'auto', 'observer speed 1/T_q in units of omega_a '
-          '(used when T_q is auto)', auto=True),
-    Param('control.K_p', 'auto', 'proportional gain [N m s/rad]; auto = eq. 17', auto=True),
-    Param('control.K_i', 'auto', 'integral gain [N m/rad]; auto = eq. 18', auto=True),
-    Param('control.b', 0.5, '2-DOF weight: 1 PI, 0 I-P', 0.0, 1.0),
-    Param('control.T_omega', 'auto', 'speed response time [s]; auto = 1/omega_a', auto=True),
-    Param('control.integral_ratio', 2.5, 'integral time / T_omega (eq. 18)', 1e-3, 1e3),
-    Param('control.feedback', 'motor', f'speed fed back: one of {FEEDBACK_SIGNALS}',
-          choices=FEEDBACK_SIGNALS),
-    Param('control.type', DEFAULT_TYPE, f'controller (core.controllers): one of '
-          f'{sorted(CONTROLLERS)}; set at start-up', choices=tuple(sorted(CONTROLLERS)),
-          read_only=True),
-]
+
+def control_params() -> list:
+    """
+    The ``control.*`` declarations, derived from the controllers' tables (core.config).
+
+    ``control.<name>`` for the top specs ('rrc' and ``type``), ``control.<section>.<name>``
+    for each sectioned controller (``control.pid.K_p``); ``type`` is read-only and lists the
+    registered types.
+    """
+    table = [Param.from_spec(spec, 'control.') for spec in CONTROL_SPECS
+             if spec.name != 'type']
+    for section, klass in CONTROL_SECTIONS.items():
+        table += [Param.from_spec(spec, f'control.{section}.') for spec in klass.SPECS]
+    table.append(Param.from_spec(
+        CONTROL_SPECS[-1], 'control.', read_only=True, choices=tuple(sorted(CONTROLLERS)),
+        description=f'controller (core.controllers): one of {sorted(CONTROLLERS)}; set at '
+                    f'start-up'))
+    return table
+
+
+CONTROL_PARAMS = control_params()
 
 
 def profile_params(section, default_type='none'):

@@ -65,6 +65,10 @@ class Controller:
 
     STAGES = ('speed',)  # 'speed' (speed_controller node) [, 'observer' (disturbance_observer)]
     RECORDED = ()  # keys of ``internals`` worth recording (core.simulation.SimResult fields)
+    # Its parameter table (core.controllers.params.Spec), under ``control.<SECTION>``; None:
+    # at the top of ``control`` (only 'rrc', for the files written before the seam).
+    SECTION = None
+    PARAMS = ()
 
     def __init__(self, rig, settings, design=None):
         self.rig = rig

@@ -13,9 +13,17 @@ import numpy as np
 
 from srrc_ros.core.blocks import ResonanceRatioControl, SpeedController
 from srrc_ros.core.controllers.base import Controller, LinearForm
-from srrc_ros.core.design import Design, design, discrete_observer, torque_reference_limit
+from srrc_ros.core.controllers.params import Spec
+from srrc_ros.core.design import (
+    Design,
+    design,
+    discrete_observer,
+    INTEGRAL_RATIO,
+    torque_reference_limit,
+)
 
 _R, _TH_M, _TH_L, _W_M, _W_L = range(5)  # LinearForm input positions
+FEEDBACK_SIGNALS = ('motor', 'load')
 
 
 class ResonanceRatioController(Controller):
@@ -29,6 +37,20 @@ class ResonanceRatioController(Controller):
 
     STAGES = ('speed', 'observer')
     RECORDED = ('T_M_ref', 'T_d_hat')
+    SECTION = None  # its parameters are the top of ``control`` (control.K, ...)
+    PARAMS = (
+        Spec('K', 5.0, 'resonance ratio gain K = R/R0 (0 DOB, 1 none, >1 RRC)', 0.0, 1e3),
+        Spec('T_q', 'auto', 'observer time constant [s]; auto = eq. 15', auto=True),
+        Spec('omega_q_ratio', 'auto', 'observer speed 1/T_q in units of omega_a '
+             '(used when T_q is auto)', auto=True),
+        Spec('K_p', 'auto', 'proportional gain [N m s/rad]; auto = eq. 17', auto=True),
+        Spec('K_i', 'auto', 'integral gain [N m/rad]; auto = eq. 18', auto=True),
+        Spec('b', 0.5, '2-DOF weight: 1 PI, 0 I-P', 0.0, 1.0),
+        Spec('T_omega', 'auto', 'speed response time [s]; auto = 1/omega_a', auto=True),
+        Spec('integral_ratio', INTEGRAL_RATIO, 'integral time / T_omega (eq. 18)', 1e-3, 1e3),
+        Spec('feedback', 'motor', f'speed fed back: one of {FEEDBACK_SIGNALS}',
+             choices=FEEDBACK_SIGNALS),
+    )
 
     def __init__(self, rig, settings, design=None):
         super().__init__(rig, settings, design)
