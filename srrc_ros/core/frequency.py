@@ -144,6 +144,57 @@ def zoh_plant(plant_rig, T_s) -> tuple:
     return transition[:4, :4], transition[:4, 4:]
 
 
+def reduced_plant(plant_rig, T_s) -> tuple:
+    """
+    :func:`zoh_plant` in ``[theta_M - theta_L, omega_M, omega_L]``: ``(Phi (3, 3), Gamma (3, 2))``.
+
+    The mean angle drops out: the shaft and the speeds depend on the twist only.
+    """
+    Phi, Gamma = zoh_plant(plant_rig, T_s)
+    to_reduced = np.array([[1.0, -1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    from_reduced = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0],
+                             [0.0, 0.0, 1.0]])
+    return to_reduced @ Phi @ from_reduced, to_reduced @ Gamma
+
+
+def closed_loop_poles(plant_rig, controller, delay_samples=1, T_s=None) -> np.ndarray:
+    """
+    Poles (z-plane) of the sampled loop of ``plant_rig`` and a controller's LinearForm.
+
+    The plant in :func:`reduced_plant` coordinates (the mean angle, a pole at 1 that no speed
+    loop moves, is left out: the controller must read the angles as their difference),
+    ``delay_samples`` whole samples of computation delay as a chain of held commands, then
+    the controller's states. ``T_s`` defaults to the controller's nominal rig's. The loop is
+    stable when every pole is inside the unit circle. Raises ValueError for a controller
+    without a linear form or one reading an angle alone.
+    """
+    form = controller.linear_form()
+    if form is None:
+        raise ValueError(f'{type(controller).__name__} has no linear form')
+    if not (np.allclose(form.B[:, 1], -form.B[:, 2]) and np.isclose(form.D[1], -form.D[2])):
+        raise ValueError('closed_loop_poles needs a controller that reads theta_M - theta_L')
+    Phi, Gamma = reduced_plant(plant_rig, controller.rig.T_s if T_s is None else T_s)
+    B = form.B[:, [1, 3, 4]]  # columns of twist, omega_M, omega_L
+    D = form.D[[1, 3, 4]]
+    n, d = form.order, int(delay_samples)
+    size = 3 + d + n
+    A = np.zeros((size, size))
+    A[:3, :3] = Phi
+    c = 3 + d  # first controller state
+    A[c:, :3] = B
+    A[c:, c:] = form.A
+    command = np.zeros(size)  # T_M as a row over the loop's state
+    command[:3], command[c:] = D, form.C
+    if d == 0:
+        A[:3] += np.outer(Gamma[:, 0], command)
+    else:
+        A[3] = command
+        for i in range(1, d):
+            A[3 + i, 3 + i - 1] = 1.0
+        A[:3, 3 + d - 1] = Gamma[:, 0]
+    return np.linalg.eigvals(A)
+
+
 def _sampled_loop(z, Phi, Gamma, form, held, columns):
     """
     Solve the sampled plant closed with a controller's LinearForm at ``z`` (N points).

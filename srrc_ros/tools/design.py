@@ -7,6 +7,13 @@ srrc_ros.core.design.design (``--K`` overrides ``control.K``) and prints a table
 object (SI units: rad/s, s, N m) with ``--json``. ``--plot DIR`` writes ``fig5_peak_vs_K.png``,
 ``fig6_omega_q_vs_K.png`` and ``bode_omega_L_T_M_ref.png``. An invalid file exits with status
 2 and one line naming the bad value.
+
+A file of another controller type (``control.type`` 'pid', 'lq') prints that controller's
+resolved design (its ``describe`` line, or its design record with ``--json``).
+``--tune-pid OUT`` tunes the 'pid' gains for the file's rig and experiment by the stated
+cost of srrc_ros.core.tuning (nominal and +-20 % corner plants; a few seconds) and writes the
+file with ``control`` replaced by the tuned ``type: pid`` section to OUT (how
+config/table1_pid.yaml is made).
 """
 
 import argparse
@@ -16,8 +23,11 @@ import math
 import os
 import sys
 
+import yaml
+
 from srrc_ros.analysis.plots import plot_bode, plot_fig5, plot_fig6
 from srrc_ros.core.config import load_experiment
+from srrc_ros.core.controllers import build_controller
 from srrc_ros.core.rig import ConfigError
 
 # Design field -> JSON key (the keys srrc-design promises; the rest keep their field names).
@@ -77,16 +87,25 @@ def main(argv=None):
     parser.add_argument('--K', type=float, help='resonance ratio gain, overrides control.K')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     parser.add_argument('--plot', metavar='DIR', help='write Fig. 5, Fig. 6 and Bode PNGs')
+    parser.add_argument('--tune-pid', metavar='OUT', help="tune the 'pid' gains (stated cost "
+                        'of core.tuning) and write the parameter file OUT')
     args = parser.parse_args(argv)
     try:
         experiment = load_experiment(args.params)
         control = experiment.control
         if args.K is not None:
             control = dataclasses.replace(control, K=args.K)
+        if args.tune_pid:
+            return write_tuned_pid(args.params, experiment, args.tune_pid)
         design = control.design(experiment.rig)
     except ConfigError as error:
         print('srrc-design: ' + ' '.join(str(error).split()), file=sys.stderr)  # one line
         return 2
+    if control.type != 'rrc':
+        controller = build_controller(experiment.rig, control, design)
+        record = json_safe(controller.design_record())
+        print(json.dumps(record) if args.json else controller.describe(record))
+        return 0
     summary = design_summary(design)
     if args.json:
         print(json.dumps(json_safe(summary)))
@@ -100,6 +119,31 @@ def main(argv=None):
                            experiment.rig, design)]
         if not args.json:
             print('wrote ' + ', '.join(paths))
+    return 0
+
+
+def write_tuned_pid(source, experiment, out) -> int:
+    """Tune the 'pid' gains (core.tuning.tune_pid) and write ``source`` with them to ``out``."""
+    from srrc_ros.core.tuning import tune_pid
+
+    design, cost = tune_pid(experiment)
+    with open(source) as stream:
+        document = yaml.safe_load(stream)
+    gains = {k: float(f'{v:.6g}') for k, v in design.to_dict().items()}
+    document['/**']['ros__parameters']['control'] = {'type': 'pid', 'pid': gains}
+    header = (f'# {experiment.rig.J_M0:g}/{experiment.rig.J_L:g} kg m^2, '
+              f'{experiment.rig.K_s:g} N m/rad rig (from {os.path.basename(source)}) with the '
+              f"optimal PID ('pid', I-PD on omega_M):\n"
+              f'# gains written by srrc-design --tune-pid: the minimum of the stated cost of '
+              f'srrc_ros.core.tuning\n# over the nominal and the 8 +-20 % (J_M0, J_L, K_s) '
+              f'corner plants (cost {cost:.6g}).\n')
+    try:
+        with open(out, 'w') as stream:
+            stream.write(header + yaml.safe_dump(document, sort_keys=False))
+    except OSError as error:
+        raise ConfigError(f'--tune-pid {out}: cannot write: {error.strerror}') from None
+    print(f'wrote {out}: ' + ' '.join(f'{k}={v:g}' for k, v in gains.items())
+          + f' (cost {cost:.6g})')
     return 0
 
 

@@ -2,20 +2,26 @@
 Controllers behind one interface (core.controllers.base.Controller), selected by ``control.type``.
 
 ``CONTROLLERS`` maps each type name to its class; adding a controller is one module here and
-one line in that table (plus its parameters in ControlSettings and nodes/parameters.py).
+one line in that table; its parameter table (``PARAMS`` under ``control.<SECTION>``) travels
+with its class (core.controllers.params, docs/architecture.md §9).
 """
 
 from srrc_ros.core.controllers.base import Controller, LINEAR_INPUTS, LinearForm
+from srrc_ros.core.controllers.lq import LqController
+from srrc_ros.core.controllers.pid import PidController
 from srrc_ros.core.controllers.rrc import ResonanceRatioController
 from srrc_ros.core.rig import ConfigError
 
 CONTROLLERS = {
     'rrc': ResonanceRatioController,  # slow/fast RRC, 1-axis observer, PI alone (by K)
+    'pid': PidController,  # PID / I-PD on omega_M with a filtered derivative
+    'lq': LqController,  # observer-based LQ state feedback with integral action
 }
 DEFAULT_TYPE = 'rrc'
 
 __all__ = ['build_controller', 'controller_class', 'Controller', 'CONTROLLERS', 'DEFAULT_TYPE',
-           'LINEAR_INPUTS', 'LinearForm', 'ResonanceRatioController']
+           'LINEAR_INPUTS', 'LinearForm', 'LqController', 'PidController',
+           'ResonanceRatioController']
 
 
 def controller_class(type_name) -> type:
