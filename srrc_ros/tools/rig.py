@@ -115,7 +115,12 @@ class Plan:
         self.args = args
         self.sections = sections
         self.namespace = '/' + args.namespace.strip('/')
-        self.nodes = [n for n in CONTROLLERS if n not in args.without]
+        # A one-stage controller (core.controllers: len(STAGES) == 1) runs entirely in
+        # speed_controller, which then publishes motor_torque_command: no observer node.
+        self.one_stage = len(controller_type(sections, self.namespace).STAGES) == 1
+        left_out = set(args.without) | ({suite.DISTURBANCE_OBSERVER} if self.one_stage
+                                        else set())
+        self.nodes = [n for n in CONTROLLERS if n not in left_out]
         if args.bag:
             self.nodes.insert(0, suite.RECORDER)
         if args.foxglove is not None:
@@ -130,7 +135,8 @@ class Plan:
         if suite.DISTURBANCE_INJECTOR not in self.nodes:
             overrides['require_load_command'] = False
         self.remaps = {suite.DRIVE: [f'{suite.MOTOR_TORQUE_COMMAND}:={suite.TORQUE_REFERENCE}']
-                       } if suite.DISTURBANCE_OBSERVER not in self.nodes else {}
+                       } if suite.DISTURBANCE_OBSERVER not in self.nodes and not self.one_stage \
+            else {}
         if args.use_sim_time:
             # The drive publishes the clock in the namespace; rclpy's time source reads /clock.
             self.remaps.update({node: [f'/{suite.CLOCK}:={suite.CLOCK}'] for node in CONTROLLERS})
@@ -157,8 +163,12 @@ class Plan:
         speed = node_parameters(self.sections, suite.SPEED_CONTROLLER, self.namespace)
         # speed_reference, its one optional topic, is published with the built-in profile.
         profile = speed.get('reference_source', 'profile') == 'profile'
-        return [t for node in self.nodes if node in CONTROLLERS
-                for t in suite.published_by(node, optional=profile)]
+        topics = [t for node in self.nodes if node in CONTROLLERS
+                  for t in suite.published_by(node, optional=profile)]
+        if self.one_stage:  # speed_controller publishes T_M itself, no torque_reference
+            topics = [suite.MOTOR_TORQUE_COMMAND if t == suite.TORQUE_REFERENCE else t
+                      for t in topics]
+        return topics
 
     def write_overrides(self):
         """
@@ -626,6 +636,14 @@ def check_foxglove(host, port):
     except OSError as error:
         raise ConfigError(f'--foxglove {port}: cannot serve on {host}:{port}: '
                           f'{error.strerror or error}') from None
+
+
+def controller_type(sections, namespace) -> type:
+    """The core.controllers class ``control.type`` of the files names (speed_controller's view)."""
+    from srrc_ros.core.controllers import controller_class, DEFAULT_TYPE
+
+    control = node_parameters(sections, suite.SPEED_CONTROLLER, namespace).get('control', {})
+    return controller_class(control.get('type', DEFAULT_TYPE))
 
 
 def node_classes():
