@@ -664,6 +664,7 @@ def validate(args, namespace):
     if args.duration is not None and not 0.0 <= args.duration <= 1e7:
         raise ConfigError(f'--duration must be in [0, 1e7] s, got {args.duration:g}')
     experiment = load_experiment(args.params, namespace)
+    experiment.control.design(experiment.rig)  # a design-level error is refused here too
     if args.bag is not None:
         duration = args.duration if args.duration is not None else experiment.duration
         check_bag(args.bag, int(round(duration / experiment.rig.T_s)) if duration else 0)
