@@ -67,11 +67,13 @@ def test_quick_demo_writes_every_artifact(tmp_path, run_module):
                         timeout=1500)
     assert result.returncode == 0, result.stdout[-5000:]
     for figure in ('fig9_time.png', 'fig7_time.png', 'frequency_responses.png',
-                   'load_response_delay.png', 'monte_carlo.png', 'fig5.png', 'fig6.png'):
+                   'load_response_delay.png', 'monte_carlo.png', 'fig5.png', 'fig6.png',
+                   'five_controllers.png'):
         assert (out / figure).stat().st_size > 10_000, figure
     report = (out / 'report.md').read_text()
     for section in ('Verdict, claim by claim', 'Table I rig', 'Frequency responses',
-                    'Fig. 7', 'Monte Carlo', 'Design charts'):
+                    'Fig. 7', 'Monte Carlo', 'Design charts',
+                    'Slow RRC against the controllers the paper names'):
         assert section in report
     summary = json.loads((out / 'metrics.json').read_text())
     assert len(summary['claims']) == 4 and summary['delay_samples'] == 1

@@ -33,7 +33,7 @@ from srrc_ros import graph
 from srrc_ros.analysis.loading import bag_parameters, Run
 from srrc_ros.core import metrics
 from srrc_ros.core.config import ControlSettings
-from srrc_ros.core.design import speed_response
+from srrc_ros.core.design import anti_resonance, resonance, speed_response
 from srrc_ros.core.rig import RigParams
 
 HEADLINE_SETTLE_OMEGA_A = 10.0  # headline windows start this many 1/omega_a after a step
@@ -410,10 +410,11 @@ def headline_metrics(experiment, t, omega_ref, omega_L, T_M, shaft) -> dict:
     ``HEADLINE_SETTLE_OMEGA_A/omega_a`` after a step to the next event; high-frequency torque
     is the content of T_M above omega_r0. ``t`` [s], speeds [rad/s], torques [N m].
     """
-    design = experiment.control.design(experiment.rig)
+    rig = experiment.rig  # the nominal rig's frequencies: the same for every controller type
+    omega_a, omega_r0 = anti_resonance(rig.J_L, rig.K_s), resonance(rig.J_M0, rig.J_L, rig.K_s)
     ref, dist = experiment.reference, experiment.disturbance
     t_ref, t_load = ref.start, dist.start if dist.type != 'none' else t[-1]
-    settle = headline_settle_s(design.omega_a, t_ref, t_load)
+    settle = headline_settle_s(omega_a, t_ref, t_load)
     target = ref.offset + ref.amplitude
     command = metrics.step_metrics(t, omega_L, ref.offset, target, t_ref, t_end=t_load)
     out = {
@@ -426,7 +427,7 @@ def headline_metrics(experiment, t, omega_ref, omega_L, T_M, shaft) -> dict:
         'residual_shaft_torque': metrics.residual_vibration(
             t, shaft, t_ref + settle, max(0.0, t_load - t_ref - settle)),
         'T_M_hf_rms': metrics.high_frequency_rms(
-            t, T_M, min(design.omega_r0 / (2 * math.pi), 0.45 / experiment.rig.T_s)),
+            t, T_M, min(omega_r0 / (2 * math.pi), 0.45 / experiment.rig.T_s)),
         'saturated_s': metrics.time_in_saturation(t, T_M, experiment.rig.T_M_max),
     }
     if dist.type != 'none' and t_load < t[-1]:

@@ -9,7 +9,9 @@ computation delay a real-time drive has (``delay_samples: 1``, set explicitly he
 lockstep graph is the offline twin of the real-time loop. Then it analyses the bags, judges
 Fig. 7 over every sign corner of 10 % and 20 % plant errors and a Monte Carlo study of
 10-20 % errors (batched core simulation), runs a Monte Carlo study of +/-20 % errors for the
-Table I controllers, draws Fig. 5 and Fig. 6, and writes ``<out>/report.md`` with the
+Table I controllers, compares five controllers (the three above, the optimal PID and LQ state
+feedback; srrc_ros.analysis.comparison) on the paper's closing claim, draws Fig. 5 and Fig. 6,
+and writes ``<out>/report.md`` with the
 figures, tables and a claim table (numbers, criterion, verdict per claim) on whether the
 simulated rig reproduces the paper's qualitative results.
 """
@@ -26,6 +28,7 @@ import time
 
 import numpy as np
 
+from srrc_ros.analysis import comparison as five
 from srrc_ros.analysis import plots, report
 from srrc_ros.analysis.loading import load_run
 from srrc_ros.analysis.metrics import run_headline_metrics, simulated_headline_metrics
@@ -516,7 +519,7 @@ def plot_delay(models, responses, path):
 
 
 def write_report(out, results, responses, studies, variants, claims, designs, fig7,
-                 fig7_variants, models, omega_a):
+                 fig7_variants, models, omega_a, comparison=None):
     """Write report.md beside the figures."""
     table1 = {results[f'table1_{k}']['label']: results[f'table1_{k}']['metrics']
               for k in TABLE1}
@@ -601,6 +604,7 @@ Median [5 %, 95 %] of each metric.
 
 ![Monte Carlo](monte_carlo.png)
 
+{five.section(comparison, 'five_controllers.png') if comparison else ''}
 ## Design charts
 
 ![Fig. 5](fig5.png) ![Fig. 6](fig6.png)
@@ -692,6 +696,11 @@ def main(argv=None):
         print(f'Fig. 7, R0 = {r0}: {len(error_corners())} sign corners + {variants} plants '
               'with 10-20 % errors (batched core)', flush=True)
         fig7[r0] = fig7_robustness(results[f'fig7_r0_{r0}']['experiment'], variants)
+    print(f'Five controllers (1-axis DOB, fast RRC, slow RRC, optimal PID, state feedback): '
+          f'{variants} Monte Carlo plants each (batched core)', flush=True)
+    comparison = five.compare(Path(config_path(five.FILES[five.JUDGED])).parent, variants,
+                              args.quick)
+    five.plot_comparison(comparison, out / 'five_controllers.png')
     print('figures and report', flush=True)
     plot_time_responses(results, [f'table1_{k}' for k in TABLE1], out / 'fig9_time.png',
                         'Table I rig: command step, then load step')
@@ -706,7 +715,7 @@ def main(argv=None):
         results['table1_slow_rrc']['experiment'].rig).omega_a
     claims = judge(results, responses, models, fig7, omega_a)
     write_report(out, results, responses, studies, variants, claims, designs, fig7, variants,
-                 models, omega_a)
+                 models, omega_a, comparison)
     summary = {name: r['metrics'] for name, r in results.items() if 'metrics' in r}
     robustness = {r0: {'corners_working': {f'{k:g}': v for k, v in s['corners_working'].items()},
                        'corners_per_level': s['corners_per_level'],
@@ -715,13 +724,19 @@ def main(argv=None):
                        'worst': s['worst']} for r0, s in fig7.items()}
     (out / 'metrics.json').write_text(json.dumps(finite_or_none(
         {'delay_samples': DELAY_SAMPLES, 'runs': summary, 'fig7_robustness': robustness,
-         'claims': [c.to_dict() for c in claims]}), indent=2, default=json_default))
+         'claims': [c.to_dict() for c in claims],
+         'comparison': {'values': {label: r['values']
+                                   for label, r in comparison['results'].items()},
+                        'verdicts': comparison['verdicts']}}), indent=2, default=json_default))
     print('\n' + metrics_table({results[n]['label'] + f' ({n})': m for n, m in summary.items()},
                                COLUMNS[:8]))
     for i, claim in enumerate(claims, 1):
         print(f"{i}. {'REPRODUCED' if claim.reproduced else 'NOT REPRODUCED'}: {claim.claim}")
         for key, number in claim.numbers.items():
             print(f'     {key}: {report.value(number)}')
+    held = [key for key, v in comparison['verdicts'].items() if v['holds']]
+    print(f'slow RRC same or superior to the other four on {len(held)} of '
+          f'{len(five.METRICS)} metrics: {", ".join(held)}')
     print(f'\nreport: {out / "report.md"} (bags in {bags}), {time.monotonic() - started:.0f} s')
     return 0
 
