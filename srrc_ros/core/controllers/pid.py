@@ -5,7 +5,7 @@ PID speed controller on the motor speed with a filtered derivative (type 'pid'; 
 derivative filtered, ``D = s/(T_f s + 1)``; ``b = 0`` (the default) is the I-PD form, no
 proportional or derivative kick on a reference step. On a two-inertia plant the derivative of
 omega_M is acceleration feedback: ``K_d`` changes the motor's apparent inertia to
-``J_M0 + K_d``, the lever resonance ratio control pulls with its observer (K_d < 0 lightens
+``J_M0 + K_d``, the lever resonance ratio control works with its observer (K_d < 0 lightens
 the motor; docs/architecture.md §3).
 
 Discretization: backward-Euler integral ``I[k] = I[k-1] + K_i T_s e[k]`` as core.blocks;
