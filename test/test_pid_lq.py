@@ -199,3 +199,23 @@ def test_design_level_errors_refuse_the_start(tmp_path, control, named):
     args = rig.parse_args(['--params', str(path)])
     with pytest.raises(ConfigError, match=named):
         rig.validate(args, '/rig')
+
+
+def test_srrc_design_prints_a_one_stage_design_and_refuses_an_unwritable_tune_target(
+        tmp_path, capsys):
+    import json
+
+    from srrc_ros.tools import design as cli
+
+    assert cli.main(['--params', str(CONFIG / FILES['lq']), '--json']) == 0
+    record = json.loads(capsys.readouterr().out)
+    expected = lq().design
+    assert_allclose(record['K'], expected.K, rtol=1e-12) and record['sensors'] == 'motor'
+    assert cli.main(['--params', str(CONFIG / FILES['pid'])]) == 0
+    assert capsys.readouterr().out.startswith('design: PID on omega_M K_p=0.591933 ')
+    target = tmp_path / 'missing' / 'pid.yaml'
+    assert cli.main(['--params', str(CONFIG / FILES['slow_rrc']), '--tune-pid',
+                     str(target)]) == 2
+    error = capsys.readouterr().err
+    assert error == f'srrc-design: --tune-pid {target}: cannot write: No such file or ' \
+                    'directory\n'

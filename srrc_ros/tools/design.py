@@ -126,9 +126,13 @@ def write_tuned_pid(source, experiment, out) -> int:
     """Tune the 'pid' gains (core.tuning.tune_pid) and write ``source`` with them to ``out``."""
     from srrc_ros.core.tuning import tune_pid
 
-    design, cost = tune_pid(experiment)
     with open(source) as stream:
         document = yaml.safe_load(stream)
+    try:  # refuse an unwritable OUT before the few seconds of tuning
+        stream = open(out, 'w')
+    except OSError as error:
+        raise ConfigError(f'--tune-pid {out}: cannot write: {error.strerror}') from None
+    design, cost = tune_pid(experiment)
     gains = {k: float(f'{v:.6g}') for k, v in design.to_dict().items()}
     document['/**']['ros__parameters']['control'] = {'type': 'pid', 'pid': gains}
     header = (f'# {experiment.rig.J_M0:g}/{experiment.rig.J_L:g} kg m^2, '
@@ -137,11 +141,8 @@ def write_tuned_pid(source, experiment, out) -> int:
               f'# gains written by srrc-design --tune-pid: the minimum of the stated cost of '
               f'srrc_ros.core.tuning\n# over the nominal and the 8 +-20 % (J_M0, J_L, K_s) '
               f'corner plants (cost {cost:.6g}).\n')
-    try:
-        with open(out, 'w') as stream:
-            stream.write(header + yaml.safe_dump(document, sort_keys=False))
-    except OSError as error:
-        raise ConfigError(f'--tune-pid {out}: cannot write: {error.strerror}') from None
+    with stream:
+        stream.write(header + yaml.safe_dump(document, sort_keys=False))
     print(f'wrote {out}: ' + ' '.join(f'{k}={v:g}' for k, v in gains.items())
           + f' (cost {cost:.6g})')
     return 0
