@@ -5,10 +5,12 @@ The ROS-free control core of srrc_ros (docs/architecture.md §2, §3): pure nump
 * ``design``: the paper's formulas with their equation numbers, ``design()`` (III.E),
   ``largest_feasible_K()``, ``speed_response()`` (eq. 9, 10), ``plant_response()`` (eq. 3)
 * ``frequency``: the loop of Fig. 4 solved per frequency, continuous (``loop_response``) and
-  exactly as sampled (``sampled_loop_response``)
+  exactly as sampled (``sampled_loop_response``), ``closed_loop_poles()`` of the sampled loop
 * ``blocks``: DisturbanceObserver, ResonanceRatioControl, SpeedController
 * ``controllers``: the controller seam (Controller, LinearForm), the registry CONTROLLERS
-  selected by ``control.type``, ``build_controller()``; 'rrc' is ResonanceRatioController
+  selected by ``control.type``, ``build_controller()``; 'rrc' is ResonanceRatioController,
+  'pid' PidController, 'lq' LqController; each declares its parameters (``params.Spec``)
+* ``tuning``: the stated cost of the 'pid' controller and ``tune_pid()`` (offline)
 * ``profiles``: reference and disturbance Profile
 * ``plant``: TwoInertiaPlant (batched)
 * ``simulation``: ``simulate()`` (any registered controller), ClosedLoop, ``monte_carlo_rigs()``
