@@ -159,6 +159,11 @@ def test_the_ros_table_is_derived_from_the_controllers_specs():
     assert settings.lq.sensors == 'motor_load' and settings.pid.K_p == 1.0
     assert math.isnan(settings.pid.K_i) and math.isnan(settings.lq.bandwidth)
     assert ControlSettings.from_dict(settings.to_dict()) == settings
+    # The generated settings classes pickle by reference (srrc-study sends them to Ray).
+    import pickle
+    copy = pickle.loads(pickle.dumps(settings))
+    assert type(copy.lq) is type(settings.lq) and copy.lq.sensors == 'motor_load'
+    assert dataclasses.replace(copy, K=2.0).pid.K_p == 1.0
 
 
 def edited(tmp_path, base, control):

@@ -16,7 +16,7 @@ under ``/**`` (``rig``, ``control``); node sections under ``/**/<node>``::
       ros__parameters: {disturbance: {type: step, start: 0.5, amplitude: 2.0}}
 """
 
-from dataclasses import asdict, dataclass, field, make_dataclass
+from dataclasses import asdict, dataclass, field, is_dataclass, make_dataclass
 import fnmatch
 
 import yaml
@@ -44,6 +44,11 @@ _ControlFields = make_dataclass(
     [(s.name, object, field(default=s.core_default)) for s in CONTROL_SPECS]
     + [(name, object, field(default_factory=klass)) for name, klass in CONTROL_SECTIONS.items()],
     frozen=True)
+# The generated classes live in this module by name, so they pickle by reference (Ray
+# workers, multiprocessing) like any other class.
+for _klass in [_ControlFields, *CONTROL_SECTIONS.values()]:
+    _klass.__module__, _klass.__qualname__ = __name__, _klass.__name__
+    globals()[_klass.__name__] = _klass
 
 
 @dataclass(frozen=True)
@@ -63,6 +68,8 @@ class ControlSettings(_ControlFields):
         check_fields(self, CONTROL_SPECS[:-1], 'control.')
         for name, klass in CONTROL_SECTIONS.items():
             value = getattr(self, name)
+            if is_dataclass(value) and not isinstance(value, klass):
+                value = asdict(value)  # the same section from another copy of the class
             if not isinstance(value, klass):
                 object.__setattr__(self, name, klass.from_dict(value))
         controller_class(self.type)  # ConfigError naming the valid types
