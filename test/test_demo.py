@@ -77,6 +77,9 @@ def test_quick_demo_writes_every_artifact(tmp_path, run_module):
         assert section in report
     summary = json.loads((out / 'metrics.json').read_text())
     assert len(summary['claims']) == 4 and summary['delay_samples'] == 1
+    compared = summary['comparison']
+    assert set(compared['values']) == set(demo.five.FILES)
+    assert set(compared['verdicts']) == {key for key, _ in demo.five.METRICS}
     for claim in summary['claims']:
         assert claim['numbers'] and claim['criterion'] and isinstance(claim['reproduced'], bool)
     for r0 in ('0.2', '1', '5'):
