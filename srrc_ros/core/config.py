@@ -82,13 +82,14 @@ class ControlSettings(_ControlFields):
         Nested (``{'pid': {'K_p': 1.0}}``) and dotted (``{'pid.K_p': 1.0}``) keys are both
         read.
         """
-        nested = {}
+        nested = {key: dict(value) if key in CONTROL_SECTIONS and isinstance(value, dict)
+                  else value for key, value in values.items() if '.' not in str(key)}
         for key, value in values.items():
             head, dot, rest = str(key).partition('.')
-            if dot and head in CONTROL_SECTIONS:
+            if dot and head in CONTROL_SECTIONS and isinstance(nested.get(head, {}), dict):
                 nested.setdefault(head, {})[rest] = value
-            else:
-                nested[key] = value
+            elif dot:
+                nested[key] = value  # rejected below, named
         reject_unknown('control', nested,
                        [s.name for s in CONTROL_SPECS] + list(CONTROL_SECTIONS))
         return cls(**nested)
