@@ -134,9 +134,10 @@ class Plan:
         overrides['expected_subscribers'] = len(self.nodes) - 1
         if suite.DISTURBANCE_INJECTOR not in self.nodes:
             overrides['require_load_command'] = False
+        # A two-stage controller run --without its observer: the drive takes T_M' as T_M.
+        bypass = suite.DISTURBANCE_OBSERVER not in self.nodes and not self.one_stage
         self.remaps = {suite.DRIVE: [f'{suite.MOTOR_TORQUE_COMMAND}:={suite.TORQUE_REFERENCE}']
-                       } if suite.DISTURBANCE_OBSERVER not in self.nodes and not self.one_stage \
-            else {}
+                       } if bypass else {}
         if args.use_sim_time:
             # The drive publishes the clock in the namespace; rclpy's time source reads /clock.
             self.remaps.update({node: [f'/{suite.CLOCK}:={suite.CLOCK}'] for node in CONTROLLERS})
