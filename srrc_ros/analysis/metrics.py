@@ -421,10 +421,11 @@ def headline_metrics(experiment, t, omega_ref, omega_L, T_M, shaft) -> dict:
 
     Windows as in the module docstring. ``t`` [s], speeds [rad/s], torques [N m].
     """
-    design = experiment.control.design(experiment.rig)
+    rig = experiment.rig  # the nominal rig's frequencies: the same for every controller type
+    omega_a, omega_r0 = anti_resonance(rig.J_L, rig.K_s), resonance(rig.J_M0, rig.J_L, rig.K_s)
     ref, dist = experiment.reference, experiment.disturbance
     t_ref, t_load = ref.start, dist.start if dist.type != 'none' else t[-1]
-    settle = settle_delay_s(design.omega_a, t_ref, t_load)
+    settle = settle_delay_s(omega_a, t_ref, t_load)
     target = ref.offset + ref.amplitude
     command = metrics.step_metrics(t, omega_L, ref.offset, target, t_ref, t_end=t_load)
     out = {
@@ -437,13 +438,13 @@ def headline_metrics(experiment, t, omega_ref, omega_L, T_M, shaft) -> dict:
         'residual_shaft_torque': metrics.residual_vibration(
             t, shaft, t_ref + settle, max(0.0, t_load - t_ref - settle)),
         'T_M_hf_rms': metrics.high_frequency_rms(
-            t, T_M, hf_cutoff_hz(design.omega_r0, experiment.rig.T_s)),
+            t, T_M, hf_cutoff_hz(omega_r0, experiment.rig.T_s)),
         'saturated_s': metrics.time_in_saturation(t, T_M, experiment.rig.T_M_max),
     }
     if dist.type != 'none' and t_load < t[-1]:
         dip = metrics.disturbance_dip(t, omega_L, t_load, baseline=target,
                                       band_abs=0.02 * abs(ref.amplitude or 1.0))
-        after = settle_delay_s(design.omega_a, t_load, t[-1])
+        after = settle_delay_s(omega_a, t_load, t[-1])
         out.update(dip=dip['dip'], recovery_time_s=dip['recovery_time_s'],
                    residual_after_load=metrics.residual_vibration(
                        t, omega_L, t_load + after, max(0.0, t[-1] - t_load - after)))

@@ -115,7 +115,12 @@ class Plan:
         self.args = args
         self.sections = sections
         self.namespace = '/' + args.namespace.strip('/')
-        self.nodes = [n for n in CONTROLLERS if n not in args.without]
+        # A one-stage controller (core.controllers: len(STAGES) == 1) runs entirely in
+        # speed_controller, which then publishes motor_torque_command: no observer node.
+        self.one_stage = len(controller_type(sections, self.namespace).STAGES) == 1
+        left_out = set(args.without) | ({suite.DISTURBANCE_OBSERVER} if self.one_stage
+                                        else set())
+        self.nodes = [n for n in CONTROLLERS if n not in left_out]
         if args.bag:
             self.nodes.insert(0, suite.RECORDER)
         if args.foxglove is not None:
@@ -129,8 +134,10 @@ class Plan:
         overrides['expected_subscribers'] = len(self.nodes) - 1
         if suite.DISTURBANCE_INJECTOR not in self.nodes:
             overrides['require_load_command'] = False
+        # A two-stage controller run --without its observer: the drive takes T_M' as T_M.
+        bypass = suite.DISTURBANCE_OBSERVER not in self.nodes and not self.one_stage
         self.remaps = {suite.DRIVE: [f'{suite.MOTOR_TORQUE_COMMAND}:={suite.TORQUE_REFERENCE}']
-                       } if suite.DISTURBANCE_OBSERVER not in self.nodes else {}
+                       } if bypass else {}
         if args.use_sim_time:
             # The drive publishes the clock in the namespace; rclpy's time source reads /clock.
             self.remaps.update({node: [f'/{suite.CLOCK}:={suite.CLOCK}'] for node in CONTROLLERS})
@@ -157,8 +164,12 @@ class Plan:
         speed = node_parameters(self.sections, suite.SPEED_CONTROLLER, self.namespace)
         # speed_reference, its one optional topic, is published with the built-in profile.
         profile = speed.get('reference_source', 'profile') == 'profile'
-        return [t for node in self.nodes if node in CONTROLLERS
-                for t in suite.published_by(node, optional=profile)]
+        topics = [t for node in self.nodes if node in CONTROLLERS
+                  for t in suite.published_by(node, optional=profile)]
+        if self.one_stage:  # speed_controller publishes T_M itself, no torque_reference
+            topics = [suite.MOTOR_TORQUE_COMMAND if t == suite.TORQUE_REFERENCE else t
+                      for t in topics]
+        return topics
 
     def write_overrides(self):
         """
@@ -628,6 +639,14 @@ def check_foxglove(host, port):
                           f'{error.strerror or error}') from None
 
 
+def controller_type(sections, namespace) -> type:
+    """The core.controllers class ``control.type`` of the files names (speed_controller's view)."""
+    from srrc_ros.core.controllers import controller_class, DEFAULT_TYPE
+
+    control = node_parameters(sections, suite.SPEED_CONTROLLER, namespace).get('control', {})
+    return controller_class(control.get('type', DEFAULT_TYPE))
+
+
 def node_classes():
     """The node classes by executable name (imported here: they need rclpy)."""
     from srrc_ros.nodes.disturbance_injector import DisturbanceInjectorNode
@@ -646,6 +665,7 @@ def validate(args, namespace):
     if args.duration is not None and not 0.0 <= args.duration <= 1e7:
         raise ConfigError(f'--duration must be in [0, 1e7] s, got {args.duration:g}')
     experiment = load_experiment(args.params, namespace)
+    experiment.control.design(experiment.rig)  # a design-level error is refused here too
     if args.bag is not None:
         duration = args.duration if args.duration is not None else experiment.duration
         check_bag(args.bag, int(round(duration / experiment.rig.T_s)) if duration else 0)
