@@ -17,11 +17,15 @@ simulated rig reproduces the paper's qualitative results.
 """
 
 import argparse
+import concurrent.futures
 from dataclasses import dataclass, field, replace
 import itertools
 import json
 import math
+import os
 from pathlib import Path
+import queue
+import shutil
 import subprocess
 import sys
 import time
@@ -48,6 +52,8 @@ from srrc_ros.tools.common import (
 
 TABLE1 = {'dob': '1-axis DOB', 'fast_rrc': 'fast RRC', 'slow_rrc': 'slow RRC'}
 FIG7_R0 = ('0.2', '1', '5')
+DOMAIN_STRIDE = 101  # ROS domains of concurrent runs: this one, then +101, +202 (mod 233)
+MAX_DOMAIN_ID = 232  # the largest domain id Fast DDS accepts
 DELAY_SAMPLES = 1  # the real-time drive's computation delay: command k is applied at tick k+1
 ERROR_KEYS = ('J_M0', 'J_L', 'K_s')
 ERROR_LEVELS = (0.1, 0.2)  # "10~20 % errors" (the paper, Fig. 7)
@@ -111,18 +117,65 @@ def write_params(run, directory):
                             f'# {run.name}: config/{run.source} with {run.edits}\n')
 
 
-def record(run, params, bag, index, total):
-    """Run the node suite on ``params`` and record it to ``bag``; raises on failure."""
-    print(f'[{index}/{total}] {run.name}: ROS graph, lockstep, one process per node -> {bag}',
-          flush=True)
+def record(run, params, bag, label, domain) -> None:
+    """Run the node suite on ``params`` in ROS domain ``domain``, recorded to ``bag``."""
+    print(f'{label} {run.name}: ROS graph, lockstep, one process per node -> {bag}', flush=True)
     started = time.monotonic()
+    env = confine_dds()
+    env['ROS_DOMAIN_ID'] = str(domain)
     result = subprocess.run(
         [sys.executable, '-m', 'srrc_ros.tools.rig', '--params', str(params), '--bag', str(bag),
-         '--quiet'], env=confine_dds(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-        text=True)
+         '--quiet'], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     if result.returncode != 0:
         raise RuntimeError(f'{run.name}: srrc-rig failed:\n{result.stdout[-3000:]}')
-    print(f'    done in {time.monotonic() - started:.1f} s', flush=True)
+    print(f'{label} {run.name}: done in {time.monotonic() - started:.1f} s', flush=True)
+
+
+def demo_domains(jobs) -> list:
+    """
+    One ROS domain per concurrent run: this process's, then others spread over 0..232.
+
+    Concurrent lockstep graphs in one domain would hear each other; separate domains keep
+    each run exactly what it is alone (the bags are the same as recorded one at a time).
+    """
+    base = int(os.environ.get('ROS_DOMAIN_ID') or 0)
+    return [(base + DOMAIN_STRIDE * slot) % (MAX_DOMAIN_ID + 1) for slot in range(jobs)]
+
+
+def record_runs(runs, out, bags, jobs) -> dict:
+    """
+    Write every run's parameter file and record the runs, ``jobs`` graphs at a time.
+
+    Returns ``{run name: params path}``. The first failure cancels the runs not yet started
+    and is raised once the running ones have ended (nothing is left running).
+    """
+    free = queue.SimpleQueue()
+    for domain in demo_domains(jobs):
+        free.put(domain)
+    params = {}
+
+    def one(index, run):
+        bag = bags / run.name
+        if bag.exists():
+            shutil.rmtree(bag)
+        domain = free.get()
+        try:
+            record(run, params[run.name], bag, f'[{index}/{len(runs)}]', domain)
+        finally:
+            free.put(domain)
+
+    for run in runs:
+        params[run.name] = write_params(run, out / 'params')
+    with concurrent.futures.ThreadPoolExecutor(max_workers=jobs) as pool:
+        futures = [pool.submit(one, i, run) for i, run in enumerate(runs, 1)]
+        try:
+            for future in concurrent.futures.as_completed(futures):
+                future.result()
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            raise
+    return params
 
 
 def msequence_period(experiment, kind):
@@ -644,6 +697,8 @@ def main(argv=None):
     parser.add_argument('--quick', action='store_true', help='short runs (for tests)')
     parser.add_argument('--variants', type=int,
                         help='Monte Carlo plants per controller and per Fig. 7 R0')
+    parser.add_argument('--jobs', type=int, default=2, choices=range(1, 9), metavar='N',
+                        help='graph runs at a time, each in its own ROS domain (default 2)')
     args = parser.parse_args(argv)
     started = time.monotonic()
     out, bags = args.out.resolve(), args.bags.resolve()
@@ -651,14 +706,9 @@ def main(argv=None):
     bags.mkdir(parents=True, exist_ok=True)
     runs = plan_runs(args.quick)
     results, responses, designs, models = {}, {}, {}, {}
-    for index, run in enumerate(runs, 1):
-        params = write_params(run, out / 'params')
-        bag = bags / run.name
-        if bag.exists():
-            for item in sorted(bag.iterdir()):
-                item.unlink()
-            bag.rmdir()
-        record(run, params, bag, index, len(runs))
+    recorded = record_runs(runs, out, bags, args.jobs)
+    for run in runs:
+        params, bag = recorded[run.name], bags / run.name
         experiment = load_experiment(params)
         if experiment.delay_samples != DELAY_SAMPLES:
             raise RuntimeError(f'{params}: delay_samples {experiment.delay_samples}, '
