@@ -25,6 +25,8 @@ TOOL_EXECUTABLES = {
     'srrc-demo': 'srrc_ros.tools.demo',
     'srrc-bench': 'srrc_ros.tools.bench',
     'srrc-study': 'srrc_ros.tools.study',
+    'srrc-identify': 'srrc_ros.tools.identify',
+    'srrc-tune': 'srrc_ros.tools.tune',
     'srrc-foxglove': 'srrc_ros.nodes.foxglove_bridge',
 }
 

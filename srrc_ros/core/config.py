@@ -89,7 +89,9 @@ class Experiment:
     ``plant_error`` maps RigParams fields to factors: the simulated plant is
     ``rig.scaled(**plant_error)`` while the controller keeps the nominal ``rig``.
     ``delay_samples`` (0 or 1) is the drive's computation delay: 1 (the default) is the one
-    sample a real loop has, 0 the ideal zero-delay loop.
+    sample a real loop has, 0 the ideal zero-delay loop. ``excitation`` is the speed
+    controller's torque excitation [N m] added to its output T_M' (identification runs,
+    docs/architecture.md §10).
     """
 
     rig: RigParams
@@ -99,6 +101,7 @@ class Experiment:
     plant_error: dict = field(default_factory=dict)
     duration: float = 1.0
     delay_samples: int = 1
+    excitation: Profile = field(default_factory=lambda: Profile(name='excitation'))
 
     def __post_init__(self):
         check_non_negative('drive.duration', self.duration)
@@ -237,4 +240,5 @@ def load_experiment(paths, namespace='/rig') -> Experiment:
         plant_error=dict(drive.get('sim', {}).get('plant_error', {})),
         duration=drive.get('duration', 1.0),
         delay_samples=drive.get('delay_samples', 1),
+        excitation=Profile.from_dict(controller.get('excitation', {}), 'excitation'),
     )

@@ -30,21 +30,22 @@ class TwoInertiaPlant:
     """
     The rig's true dynamics; ``rigs`` is one RigParams or a list of them (batched variants).
 
-    Batched variants must share ``T_s``, ``substeps`` and ``encoder_cpr``. State arrays are
-    0-d for one rig and shaped ``(len(rigs),)`` for a list.
+    Batched variants must share ``T_s``, ``substeps``, ``encoder_cpr``, ``speed_noise`` and
+    ``noise_seed``. State arrays are 0-d for one rig and shaped ``(len(rigs),)`` for a list.
     """
 
     def __init__(self, rigs):
         batched = isinstance(rigs, (list, tuple))
         rig_list = list(rigs) if batched else [rigs]
         first = rig_list[0]
-        for key in ('T_s', 'substeps', 'encoder_cpr'):
+        for key in ('T_s', 'substeps', 'encoder_cpr', 'speed_noise', 'noise_seed'):
             if any(getattr(r, key) != getattr(first, key) for r in rig_list):
                 raise ValueError(f'batched plant variants must share {key}')
         self.T_s = first.T_s
         self.substeps = first.substeps
         self.h = first.T_s / first.substeps
         self.quantum = 2.0 * math.pi / first.encoder_cpr if first.encoder_cpr else 0.0
+        self.speed_noise, self.noise_seed = first.speed_noise, first.noise_seed
 
         def column(key):
             values = np.array([getattr(r, key) for r in rig_list], dtype=float)
@@ -90,6 +91,7 @@ class TwoInertiaPlant:
         self.omega_M = zeros + omega_M
         self.omega_L = zeros + omega_L
         self.previous_angles = self.quantize(self.theta_M), self.quantize(self.theta_L)
+        self.noise = np.random.default_rng(self.noise_seed) if self.speed_noise else None
 
     def quantize(self, theta) -> 'float | np.ndarray':
         """Encoder reading of an angle [rad] (identity for an ideal encoder)."""
@@ -103,13 +105,21 @@ class TwoInertiaPlant:
 
         With a finite ``encoder_cpr`` angles are quantized and speeds are the backward
         difference of quantized angles over T_s, as a drive without a tachometer measures
-        them; with an ideal encoder the true state is returned. Call once per sample.
+        them; with an ideal encoder the true state is returned. With ``speed_noise`` > 0 both
+        speeds get white Gaussian noise of that standard deviation [rad/s] from the
+        generator seeded by ``noise_seed`` at reset (motor then load, one draw per sample:
+        the same sequence in every run of the same rig). Call once per sample.
         """
         if not self.quantum:
-            return self.theta_M, self.theta_L, self.omega_M, self.omega_L
-        angles = self.quantize(self.theta_M), self.quantize(self.theta_L)
-        speeds = [(a - b) / self.T_s for a, b in zip(angles, self.previous_angles)]
-        self.previous_angles = angles
+            angles = self.theta_M, self.theta_L
+            speeds = self.omega_M, self.omega_L
+        else:
+            angles = self.quantize(self.theta_M), self.quantize(self.theta_L)
+            speeds = [(a - b) / self.T_s for a, b in zip(angles, self.previous_angles)]
+            self.previous_angles = angles
+        if self.noise is not None:
+            draws = self.noise.normal(0.0, self.speed_noise, (2,) + self.shape)
+            speeds = [v + (float(d) if not self.shape else d) for v, d in zip(speeds, draws)]
         return angles[0], angles[1], speeds[0], speeds[1]
 
     def shaft_torque(self) -> 'float | np.ndarray':

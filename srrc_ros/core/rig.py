@@ -61,6 +61,8 @@ class RigParams:
     * ``T_M_max``, ``T_L_max`` drive torque limits [N m] (``inf`` = none)
     * ``T_s`` control period [s]
     * ``encoder_cpr`` encoder counts per revolution (0 = ideal, unquantized)
+    * ``speed_noise`` standard deviation of white Gaussian noise on the measured speeds
+      [rad/s] (0 = none), drawn from a generator seeded with ``noise_seed`` (simulation)
     * ``substeps`` plant integration sub-steps per control period
 
     Sign convention: positive torque accelerates positive speed; the shaft torque
@@ -80,20 +82,22 @@ class RigParams:
     T_L_max: float = math.inf
     T_s: float = 1e-3
     encoder_cpr: int = 0
+    speed_noise: float = 0.0
+    noise_seed: int = 0
     substeps: int = 10
 
     def __post_init__(self):
         set_value = object.__setattr__
         for name in ('J_M0', 'J_L', 'K_s', 'T_s'):
             set_value(self, name, check_positive(name, getattr(self, name)))
-        for name in ('C_s', 'B_M', 'B_L', 'F_M', 'F_L', 'backlash'):
+        for name in ('C_s', 'B_M', 'B_L', 'F_M', 'F_L', 'backlash', 'speed_noise'):
             set_value(self, name, check_non_negative(name, getattr(self, name)))
         for name in ('T_M_max', 'T_L_max'):
             value = check_non_negative(name, getattr(self, name), allow_inf=True)
             if value == 0.0:
                 raise ConfigError(f'{name} must be > 0 (use inf for no limit), got 0.0')
             set_value(self, name, value)
-        for name, low in (('encoder_cpr', 0), ('substeps', 1)):
+        for name, low in (('encoder_cpr', 0), ('noise_seed', 0), ('substeps', 1)):
             value = getattr(self, name)
             if isinstance(value, float) and value.is_integer():
                 value = int(value)

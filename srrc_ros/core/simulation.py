@@ -150,6 +150,11 @@ def simulate(experiment, plant_rigs=None, applied_age=None, disturbance=None,
     n = experiment.num_samples
     t = sample_time(np.arange(n, dtype=np.int64) * rig.period_ns)
     omega_ref = experiment.reference(t)
+    excitation = experiment.excitation
+    # The speed controller adds the excitation to its output (T_M', or T_M for one stage).
+    excite = excitation(t).tolist() if excitation.type != 'none' else None
+    first_stage, second_stage = controller.first_stage, controller.second_stage
+    two_stages = len(controller.STAGES) > 1
     T_L = (experiment.disturbance(t) if disturbance is None
            else _per_sample('disturbance', disturbance, n, plant.shape))
     ages = (constant_ages(n, experiment.delay_samples) if applied_age is None
@@ -170,7 +175,14 @@ def simulate(experiment, plant_rigs=None, applied_age=None, disturbance=None,
     for k in range(n):
         theta_M, theta_L, omega_M, omega_L = measure()
         shaft = shaft_torque()
-        T_M = update(omega_ref[k], omega_M, omega_L, theta_M, theta_L, last_applied)
+        if excite is None:
+            T_M = update(omega_ref[k], omega_M, omega_L, theta_M, theta_L, last_applied)
+        else:
+            T_M = first_stage(omega_ref[k], omega_M, omega_L, theta_M, theta_L,
+                              last_applied) + excite[k]
+            if two_stages:
+                internals['T_M_ref'] = T_M
+                T_M = second_stage(T_M, omega_M)
         T_M_ref, T_d_hat = internals.get('T_M_ref', missing), internals.get('T_d_hat', missing)
         command_M = T_M
         if override is not None:

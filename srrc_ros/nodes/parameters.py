@@ -147,6 +147,8 @@ RIG_DESCRIPTIONS = {
     'backlash': 'backlash half-gap [rad]', 'T_M_max': 'motor torque limit [N m]',
     'T_L_max': 'load torque limit [N m]', 'T_s': 'control period [s]',
     'encoder_cpr': 'encoder counts per revolution (0 = ideal)',
+    'speed_noise': 'std of white noise on the measured speeds [rad/s] (simulation; 0 = none)',
+    'noise_seed': 'seed of the speed noise generator (simulation)',
     'substeps': 'plant integration sub-steps per period (simulation)',
 }
 RIG_PARAMS = [Param(f'rig.{f.name}', math.nan if f.name in ('J_M0', 'J_L', 'K_s') else f.default,

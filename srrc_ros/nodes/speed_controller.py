@@ -7,7 +7,9 @@ observer stage runs in the disturbance_observer node. Subscribes ``joint_states`
 publishes ``motor_torque_command`` instead and runs without the observer node) and
 ``speed_reference`` (omega_ref). The reference comes from the built-in profile
 (``reference.*``) or, with ``reference_source: topic``, from ``speed_reference`` messages of
-an operator. Gains left 'auto' follow eq. 17, 18 from the rig parameters.
+an operator. Gains left 'auto' follow eq. 17, 18 from the rig parameters. The
+``excitation.*`` profile [N m] (identification runs, docs/architecture.md §10) is added to
+the published output, on the same sample grid as the reference.
 
 Anti-windup: ``joint_states`` effort[0] is the motor torque the drive applied over the
 period that just ended; while it is at ``rig.T_M_max`` (within 2 %) and the error pushes
@@ -47,7 +49,8 @@ from srrc_ros.wire import FIELDS, single_value
 REFERENCE_PARAMS = profile_params('reference') + [
     Param('reference_source', 'profile', "'profile' (reference.*) or 'topic' (speed_reference)"),
 ]
-TUNABLE = CONTROL_PARAMS + REFERENCE_PARAMS
+EXCITATION_PARAMS = profile_params('excitation')
+TUNABLE = CONTROL_PARAMS + REFERENCE_PARAMS + EXCITATION_PARAMS
 MEASUREMENTS = {'theta_M': (MOTOR, 'position'), 'theta_L': (LOAD, 'position'),
                 'omega_M': (MOTOR, 'velocity'), 'omega_L': (LOAD, 'velocity')}
 
@@ -96,12 +99,16 @@ class SpeedControllerNode(Node, SrrcNode):
             raise ValueError(f"reference_source must be 'profile' or 'topic', got {source!r}")
         if hasattr(self, 'source') and source != self.source:
             raise ValueError('reference_source can only be set at start-up')
-        return control, reference, source
+        excitation = profile_from(overlay(self, TUNABLE, overrides, 'excitation.'),
+                                  'excitation')
+        return control, reference, source, excitation
 
     def apply_settings(self, settings) -> None:
         """Take validated settings (at start-up, or at the start of a sample)."""
-        control, self.reference, self.source = settings
+        control, self.reference, self.source, excitation = settings
         self.reference_values = ProfileCache(self.reference, self.rig.period_ns)
+        self.excitation_values = (ProfileCache(excitation, self.rig.period_ns)
+                                  if excitation.type != 'none' else None)
         if control.feedback == 'load' and getattr(self, 'feedback', None) != 'load':
             self.get_logger().warning(
                 'control.feedback is load: a PI on load speed designed for the rigid body '
@@ -151,6 +158,8 @@ class SpeedControllerNode(Node, SrrcNode):
             omega_ref = self.topic_reference
         output = float(self.controller.first_stage(omega_ref, T_M_applied=T_M_applied,
                                                    **measured))
+        if self.excitation_values is not None:
+            output += self.excitation_values.value(stamp - self.first_stamp)
         self.last_stamp = stamp
         self.last_outputs = (stamp, omega_ref, output)
         self.publish(*self.last_outputs)
