@@ -351,7 +351,6 @@ def _result(fit, delay, speed_model, spectra, T_s, scales, snr, fit_load):
         covariance = np.full((fit.x.size, fit.x.size), np.inf)
     if not fit_load:
         covariance = np.pad(covariance, ((0, 1), (0, 1)))
-    sigma = np.sqrt(np.maximum(np.diag(covariance), 0.0))
     # Intervals of derived quantities by the delta method on the fitted vector x.
     steps = 1e-6 * np.maximum(np.abs(x), 1.0)
 

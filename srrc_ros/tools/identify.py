@@ -36,9 +36,9 @@ from srrc_ros.core.design import anti_resonance, resonance
 from srrc_ros.core.identification import (
     check_rig,
     excitation_window,
-    identify,
     Identification,
     IdentificationError,
+    identify,
 )
 from srrc_ros.core.profiles import Profile
 from srrc_ros.core.rig import ConfigError, RigParams
