@@ -117,14 +117,14 @@ class Identification:
     identifiable: dict = field(default_factory=dict)
 
     def rig(self, nominal) -> RigParams:
-        """``nominal`` with J_M0, J_L, K_s, C_s, B_M and B_L replaced by the estimates."""
+        """``nominal`` with the fields of :meth:`rig_section` replaced by the estimates."""
         return replace(nominal, **self.rig_section())
 
     def rig_section(self) -> dict:
-        """The identified ``rig`` fields as floats (the damping ones only if identifiable)."""
+        """The identified ``rig`` fields: J_M0, J_L, K_s and the identifiable dampings."""
         section = {name: float(getattr(self, name).value) for name in ('J_M0', 'J_L', 'K_s')}
-        for name in ('C_s', 'B_M', 'B_L'):
-            section[name] = float(getattr(self, name).value) if self.identifiable[name] else 0.0
+        section.update({name: float(getattr(self, name).value)
+                        for name in ('C_s', 'B_M', 'B_L') if self.identifiable[name]})
         return section
 
     def to_dict(self) -> dict:
@@ -431,3 +431,58 @@ def check_rig(nominal) -> RigParams:
         return nominal if isinstance(nominal, RigParams) else RigParams.from_dict(nominal)
     except (ConfigError, TypeError) as error:
         raise IdentificationError(f'nominal rig: {error}') from None
+
+
+def tuned_design(rig, T_q_min, b=0.0, K_candidates=None) -> 'Design':  # noqa: F821
+    """
+    Slow resonance ratio control for ``rig`` by the procedure III.E (core.design).
+
+    K by step (4) (core.design.largest_feasible_K: the largest K whose eq. 15 time constant
+    is at least ``T_q_min`` [s]), T_q by eq. 15, the PI by eq. 17, 18 (T_omega = 1/omega_a)
+    with the 2-DOF weight ``b``. ``K_candidates`` default: 1.00 .. 20.00 in steps of 0.01.
+    Returns the core.design.Design.
+    """
+    from srrc_ros.core.design import design, largest_feasible_K
+
+    if K_candidates is None:
+        K_candidates = np.round(np.arange(100, 2001) / 100.0, 2)
+    K = largest_feasible_K(rig, K_candidates, T_q_min)
+    return design(rig, float(K), b=b)
+
+
+def verification_metrics(t, omega_L, step, t_load, t_end=None) -> dict:
+    """
+    Metrics of a verification run (a speed step at t = 0, a load step at ``t_load``).
+
+    ``step`` [rad/s], ``t_load`` [s]; returns ``overshoot_pct`` and ``settling_time_s``
+    (2 %) of omega_L, the ``residual_vibration`` (rms of omega_L, detrended, over the 0.2 s
+    before the load step) and the load step's ``dip`` [rad/s] and ``recovery_time_s``
+    (core.metrics).
+    """
+    from srrc_ros.core import metrics
+
+    t, omega_L = np.asarray(t, dtype=float), np.asarray(omega_L, dtype=float)
+    before = t < t_load
+    step_part = metrics.step_metrics(t[before], omega_L[before], 0.0, step)
+    window = min(0.2, t_load / 2.0)
+    dip = metrics.disturbance_dip(t, omega_L, t_load, t_end=t_end)
+    return {'overshoot_pct': step_part['overshoot_pct'],
+            'settling_time_s': step_part['settling_time_s'],
+            'residual_vibration': metrics.residual_vibration(t, omega_L, t_load - window,
+                                                             window),
+            'dip': dip['dip'], 'recovery_time_s': dip['recovery_time_s']}
+
+
+def load_response_peak(plant_rig, nominal_rig, design, delay_samples=1) -> tuple:
+    """
+    Peak of |omega_L/T_L| of the sampled loop (core.frequency.sampled_loop_response).
+
+    Returns ``(peak [rad/s per N m], frequency [rad/s])`` on a log grid up to 0.9 x Nyquist.
+    """
+    from srrc_ros.core.frequency import sampled_loop_response
+
+    omega = np.geomspace(1.0, 0.9 * math.pi / nominal_rig.T_s, 4000)
+    response = sampled_loop_response(omega, plant_rig, nominal_rig, design,
+                                     delay_samples=delay_samples)['omega_L/T_L']
+    index = int(np.argmax(np.abs(response)))
+    return float(np.abs(response[index])), float(omega[index])
