@@ -119,16 +119,13 @@ def loop_response(omega, plant_rig, nominal_rig, design, feedback='motor', delay
     return _responses(omega.shape, x_closed, x_open, _W_L, _W_M, _T_M)
 
 
-def zoh_plant(plant_rig, T_s) -> tuple:
+def plant_matrices(plant_rig) -> tuple:
     """
-    Zero-order-hold discretization of the linear plant over one period ``T_s`` [s].
+    The linear plant ``x' = A x + B u`` as ``(A, B)``, shaped (4, 4) and (4, 2).
 
-    State ``x = [theta_M, theta_L, omega_M, omega_L]``, input ``u = [T_M, T_L]`` held over
-    the period: ``x[k+1] = Phi x[k] + Gamma u[k]`` (matrix exponential of the augmented
-    system, scipy.linalg.expm). Returns ``(Phi, Gamma)`` shaped (4, 4) and (4, 2).
+    ``x = [theta_M, theta_L, omega_M, omega_L]``, ``u = [T_M, T_L]``; from the J_M0, J_L,
+    K_s, C_s, B_M and B_L of ``plant_rig`` (any object with those fields).
     """
-    from scipy.linalg import expm  # imported here: scipy.linalg loads slowly
-
     r = plant_rig
     A = np.array([
         [0.0, 0.0, 1.0, 0.0],
@@ -137,6 +134,21 @@ def zoh_plant(plant_rig, T_s) -> tuple:
         [r.K_s / r.J_L, -r.K_s / r.J_L, r.C_s / r.J_L, -(r.C_s + r.B_L) / r.J_L],
     ])
     B = np.array([[0.0, 0.0], [0.0, 0.0], [1.0 / r.J_M0, 0.0], [0.0, -1.0 / r.J_L]])
+    return A, B
+
+
+def zoh_plant(plant_rig, T_s) -> tuple:
+    """
+    Zero-order-hold discretization of the linear plant over one period ``T_s`` [s].
+
+    State ``x = [theta_M, theta_L, omega_M, omega_L]``, input ``u = [T_M, T_L]`` held over
+    the period: ``x[k+1] = Phi x[k] + Gamma u[k]`` (matrix exponential of the augmented
+    system of :func:`plant_matrices`, scipy.linalg.expm). Returns ``(Phi, Gamma)`` shaped
+    (4, 4) and (4, 2).
+    """
+    from scipy.linalg import expm  # imported here: scipy.linalg loads slowly
+
+    A, B = plant_matrices(plant_rig)
     augmented = np.zeros((6, 6))
     augmented[:4, :4] = A
     augmented[:4, 4:] = B

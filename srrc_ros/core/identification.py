@@ -29,8 +29,8 @@ import math
 
 import numpy as np
 
-from srrc_ros.core.design import anti_resonance, resonance
-from srrc_ros.core.frequency import zoh_plant
+from srrc_ros.core.design import anti_resonance
+from srrc_ros.core.frequency import plant_matrices
 from srrc_ros.core.rig import ConfigError, RigParams
 
 CHANNELS = ('omega_M', 'omega_L')
@@ -183,6 +183,33 @@ def periodic_spectra(u, outputs, T_s, period, first, f_max=None) -> Spectra:
                    periods=periods)
 
 
+def sampled_motor_plant(rig, T_s) -> tuple:
+    """
+    ``(Phi, Gamma_M)``: the zero-order-hold plant over ``T_s`` for the motor torque input.
+
+    The plant of core.frequency.plant_matrices, as core.frequency.zoh_plant discretizes it.
+
+    Computed by scaling and squaring of a 12-term Taylor series (agrees with
+    scipy.linalg.expm to 1e-9 relative, test/test_identification.py) at a fraction of its
+    cost: the fit evaluates it a thousand times.
+    """
+    A, B = plant_matrices(rig)
+    augmented = np.zeros((5, 5))
+    augmented[:4, :4] = A * T_s
+    augmented[:4, 4] = B[:, 0] * T_s
+    norm = float(np.max(np.sum(np.abs(augmented), axis=1)))
+    squarings = max(0, int(math.ceil(math.log2(norm / 0.25)))) if norm > 0.25 else 0
+    scaled = augmented / 2.0 ** squarings
+    term = np.eye(5)
+    transition = np.eye(5)
+    for order in range(1, 13):
+        term = term @ scaled / order
+        transition = transition + term
+    for _ in range(squarings):
+        transition = transition @ transition
+    return transition[:4, :4], transition[:4, 4]
+
+
 def model_response(f, T_s, J_M0, J_L, K_s, C_s=0.0, B_M=0.0, B_L=0.0, delay=0,
                    speed_model='instantaneous', channels=CHANNELS) -> dict:
     """
@@ -192,11 +219,11 @@ def model_response(f, T_s, J_M0, J_L, K_s, C_s=0.0, B_M=0.0, B_L=0.0, delay=0,
     rows ('instantaneous') or the angle rows times ``(1 - 1/z) / T_s`` ('difference').
     Returns ``{channel: complex array}`` [rad/s per N m].
     """
-    rig = RigParams(J_M0=J_M0, J_L=J_L, K_s=K_s, C_s=C_s, B_M=B_M, B_L=B_L, T_s=T_s)
-    Phi, Gamma = zoh_plant(rig, T_s)
+    rig = _Plant(J_M0, J_L, K_s, C_s, B_M, B_L)
+    Phi, Gamma = sampled_motor_plant(rig, T_s)
     z = np.exp(2j * math.pi * np.asarray(f, dtype=float) * T_s)
     matrices = z[:, None, None] * np.eye(4) - Phi
-    states = np.linalg.solve(matrices, np.broadcast_to(Gamma[:, 0], (z.size, 4))[..., None])
+    states = np.linalg.solve(matrices, np.broadcast_to(Gamma, (z.size, 4))[..., None])
     states = states[..., 0] * (z ** -float(delay))[:, None]
     rows = {'omega_M': 0, 'omega_L': 1}
     if speed_model == 'difference':
@@ -204,6 +231,18 @@ def model_response(f, T_s, J_M0, J_L, K_s, C_s=0.0, B_M=0.0, B_L=0.0, delay=0,
     else:
         rows = {name: row + 2 for name, row in rows.items()}
     return {name: states[:, rows[name]] for name in channels}
+
+
+@dataclass(frozen=True)
+class _Plant:
+    """The fields of RigParams that core.frequency.plant_matrices reads (no validation)."""
+
+    J_M0: float
+    J_L: float
+    K_s: float
+    C_s: float
+    B_M: float
+    B_L: float
 
 
 def _physical(x):
@@ -242,10 +281,9 @@ def _residuals(x, spectra, T_s, delay, speed_model, scales, fit_load_friction):
 def _grid_start(spectra, T_s, nominal, scales):
     """The best (log J_tot, log omega_a, log omega_r) on a coarse grid around ``nominal``."""
     omega_a0 = anti_resonance(nominal.J_L, nominal.K_s)
-    omega_r0 = resonance(nominal.J_M0, nominal.J_L, nominal.K_s)
     best = (math.inf, None)
-    for omega_a in omega_a0 * np.geomspace(0.5, 2.0, 25):
-        for ratio in np.geomspace(1.02, 3.0, 25) * (omega_r0 / omega_a0) ** 0.0:
+    for omega_a in omega_a0 * np.geomspace(0.5, 2.0, 19):
+        for ratio in np.geomspace(1.02, 3.0, 19):
             omega_r = omega_a * ratio
             x = np.array([0.0, math.log(omega_a), math.log(omega_r), 0.02, 0.0, 0.0])
             unit = model_response(spectra.f, T_s, *_physical(x), delay=1,
@@ -291,8 +329,9 @@ def identify(T_M, outputs, T_s, period, first, nominal, T_M_applied=None, f_max=
     if snr < MIN_SNR:
         raise IdentificationError(
             f'too little excitation: response/noise power {snr:.3g} over '
-            f'{spectra.f.size} harmonics (need >= {MIN_SNR:g}); raise excitation.amplitude '
-            'or lengthen the run')
+            f'{spectra.f.size} harmonics (need >= {MIN_SNR:g}): the response does not repeat '
+            'from period to period (noise, or a nonlinearity such as backlash); raise '
+            'excitation.amplitude or lengthen the run')
     fit_load = 'omega_L' in spectra.Y
     start = np.concatenate([_grid_start(spectra, T_s, nominal, scales), [0.01, 1e-4]]
                            + ([[1e-4]] if fit_load else []))
@@ -310,7 +349,7 @@ def identify(T_M, outputs, T_s, period, first, nominal, T_M_applied=None, f_max=
     # A short fit of every (delay, speed model) picks the model, a long one refines it.
     for speed_model in SPEED_MODELS:
         for delay in range(max_delay + 1):
-            fit = refine(start, delay, speed_model, 1e-6, 40)
+            fit = refine(start, delay, speed_model, 1e-6, 25)
             if best is None or fit.cost < best[0].cost:
                 best = (fit, delay, speed_model)
     delay, speed_model = best[1:]

@@ -36,7 +36,7 @@ from srrc_ros.tools.common import (
 )
 from srrc_ros.tools.rig import fifo, fifo_allowed
 
-BENCHMARKS = ('lockstep', 'realtime', 'core', 'recorder', 'study', 'foxglove')
+BENCHMARKS = ('lockstep', 'realtime', 'core', 'recorder', 'study', 'foxglove', 'identify')
 SIZES = {
     'full': {'echo_samples': 10000, 'lockstep_duration': 10.0, 'rounds': 2,
              'realtime_duration': 60.0, 'realtime_echo_duration': 20.0, 'sim_duration': 10.0,
@@ -623,6 +623,14 @@ def bench_foxglove(args, work, listener):
 BENCH_COLUMNS = ('benchmark', 'measured', 'reference (same run)', 'ratio', 'target')
 
 
+def bench_identify(args) -> dict:
+    """Identification accuracy (srrc_ros.bench.identify); prints its tables."""
+    from srrc_ros.bench.identify import identify_benchmark
+    result = identify_benchmark(args.smoke)
+    print(result['table'], flush=True)
+    return result
+
+
 def table(results: dict) -> str:
     """The Markdown table of the results (``analysis.report.table``), one row per benchmark."""
     rows = []
@@ -728,6 +736,8 @@ def main(argv=None):
                         results[name] = bench_study(args)
                     elif name == 'foxglove':
                         results[name] = bench_foxglove(args, work, listener)
+                    elif name == 'identify':  # srrc_ros.bench.identify (its own tables)
+                        results[name] = bench_identify(args)
                     else:
                         results[name] = bench_recorder(args, work)
                 except RuntimeError as error:
