@@ -18,6 +18,7 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 import yaml
 
+from srrc_ros.analysis.loading import load_run
 from srrc_ros.bag.writer import BagWriter
 from srrc_ros.core.config import Experiment, load_experiment
 from srrc_ros.core.design import anti_resonance, resonance
@@ -266,7 +267,8 @@ def test_emulator_path_identifies_the_emulated_rig(tmp_path, run_module):
     overlay = short_identify_file(tmp_path, {'odrive_can_emulated': {'plant_error': factors}})
     bag = tmp_path / 'emulated'
     result = run_module('srrc_ros.tools.rig', '--params', CONFIG / 'odrive_virtual.yaml',
-                        '--params', overlay, '--bag', bag, '--quiet', timeout=120)
+                        '--params', overlay, '--bag', bag, '--quiet', '--single-process',
+                        timeout=120)
     assert result.returncode == 0, result.stdout[-3000:]
     identified = run_module('srrc_ros.tools.identify', bag, '--json', timeout=60)
     assert identified.returncode == 0, identified.stdout
@@ -284,30 +286,51 @@ def test_emulator_path_identifies_the_emulated_rig(tmp_path, run_module):
 
 @pytest.mark.ros
 def test_srrc_tune_end_to_end_on_the_sim_backend(tmp_path, run_module):
+    """
+    srrc-tune on a noisy simulated rig 20-25 % off its nominal file.
+
+    Its identification run is also the graph == core check with excitation, encoder
+    quantization, seeded speed noise and Coulomb friction: the lockstep graph's bag equals
+    core.simulate of the same files bit for bit.
+    """
     nominal = tmp_path / 'nominal.yaml'
     document = yaml.safe_load((CONFIG / 'table1_slow_rrc.yaml').read_text())
+    document['/**']['ros__parameters']['rig'].update(NOISY)
     document['/**/drive']['ros__parameters']['sim'] = {
         'plant_error': {'J_M0': 1.2, 'J_L': 0.8, 'K_s': 1.25}}
     nominal.write_text(yaml.safe_dump(document))
     out = tmp_path / 'tune'
+    identify_file = short_identify_file(tmp_path)
     result = run_module('srrc_ros.tools.tune', '--params', nominal, '--bag-dir', out,
-                        '--identify-params', short_identify_file(tmp_path), timeout=180)
+                        '--identify-params', identify_file, '--single-process', timeout=180)
     assert result.returncode == 0, result.stdout[-3000:]
     assert [line[:5] for line in result.stdout.splitlines() if line.startswith('[')] == [
         '[1/5]', '[2/5]', '[3/5]', '[4/5]', '[5/5]']
-    true = load_experiment(nominal).true_rig
+    # graph == core, excitation and noise included (no tolerance).
+    identification = load_experiment([nominal, identify_file])
+    assert identification.excitation.type == 'msequence'
+    expected = simulate(identification)
+    recorded = load_run(out / 'identify')
+    assert recorded.t.size == expected.t.size
+    for name in ('theta_M', 'theta_L', 'omega_M', 'omega_L', 'T_M', 'T_M_ref'):
+        np.testing.assert_array_equal(getattr(recorded, name), getattr(expected, name),
+                                      err_msg=name)
+    np.testing.assert_array_equal(recorded.T_M_applied[1:], expected.T_M_applied[:-1])
+    true = identification.true_rig
     identified = yaml.safe_load((out / 'identified.yaml').read_text())['/**']['ros__parameters']
-    assert identified['rig']['K_s'] == pytest.approx(true.K_s, rel=0.03)
-    # tuned.yaml is III.E for the identified rig (independently: core.design on the truth).
+    for name in ('J_M0', 'J_L', 'K_s'):
+        assert identified['rig'][name] == pytest.approx(getattr(true, name), rel=0.06), name
+    # tuned.yaml is III.E for the identified rig (independently: III.E on the truth).
     tuned = yaml.safe_load((out / 'tuned.yaml').read_text())['/**']['ros__parameters']
-    expected = tuned_design(true, 5e-3)
-    assert tuned['control']['K'] == pytest.approx(expected.K, abs=0.05)
+    expected_design = tuned_design(true, 5e-3)
+    assert tuned['control']['K'] == pytest.approx(expected_design.K, abs=0.1)
     assert tuned['control']['T_q'] >= 5e-3
     # The verification run simulated the same true plant (plant_error rescaled).
     verify = load_experiment([nominal, out / 'identified.yaml', out / 'tuned.yaml',
                               out / 'verify.yaml'])
     for name in ('J_M0', 'J_L', 'K_s'):
         assert getattr(verify.true_rig, name) == pytest.approx(getattr(true, name), rel=1e-9)
+    assert verify.rig.K_s == pytest.approx(identified['rig']['K_s'])
     report = (out / 'report.md').read_text()
     for heading in ('## Identified rig against nominal', '## Design (III.E)', 'eq. 10',
                     '## Verification step metrics', 'overshoot of omega_L'):

@@ -80,6 +80,9 @@ def parse_args(argv):
                         help='verification speed step [rad/s] (default 10)')
     parser.add_argument('--load-step', type=float, default=2.0,
                         help='verification load torque step [N m] (default 2)')
+    parser.add_argument('--single-process', action='store_true',
+                        help="srrc-rig's --single-process: the control nodes in one process "
+                             '(faster start)')
     parser.add_argument('--frf-periods', type=int, default=2,
                         help='M-sequence periods averaged in the verification FRF (default 2)')
     return parser.parse_args(argv)
@@ -90,10 +93,11 @@ def progress(phase: int, text: str) -> None:
     print(f'[{phase}/5] {text}', flush=True)
 
 
-def run_rig(params: list, bag: Path) -> float:
+def run_rig(params: list, bag: Path, single_process: bool = False) -> float:
     """srrc-rig (lockstep, quiet) on ``params`` recording ``bag``; returns the seconds taken."""
     started = time.monotonic()
     command = [sys.executable, '-m', 'srrc_ros.tools.rig', '--quiet', '--bag', str(bag)]
+    command += ['--single-process'] if single_process else []
     for path in params:
         command += ['--params', str(path)]
     result = subprocess.run(command, env=confine_dds(), stdout=subprocess.PIPE,
@@ -259,7 +263,8 @@ def tune(args) -> int:
     bag = out / 'identify'
     progress(1, f'identification run: srrc-rig {" ".join(map(str, args.params))} '
                 f'{identify_params} -> {bag}')
-    print(f'    done in {run_rig(list(args.params) + [identify_params], bag):.1f} s', flush=True)
+    seconds = run_rig(list(args.params) + [identify_params], bag, args.single_process)
+    print(f'    done in {seconds:.1f} s', flush=True)
 
     progress(2, f'identification of {bag}')
     result, _ = identify_run(load_run(bag))
@@ -273,7 +278,7 @@ def tune(args) -> int:
     try:
         design = tuned_design(rig, T_q_min, b=b)
     except ConfigError as error:
-        raise TuneError(f'design: {error}') from None
+        raise TuneError(f'design: {error} (lower --tq-min-samples)') from None
     document, header = tuned_document(design, T_q_min)
     tuned_path = write_parameters(out / 'tuned.yaml', document, header)
     progress(3, f'design (III.E): K={design.K:.4g} T_q={design.T_q:.4g} s '
@@ -289,7 +294,7 @@ def tune(args) -> int:
     layers = list(args.params) + [identified_path, tuned_path, verify_path]
     progress(4, f'verification run: step {args.step:g} rad/s, load step {args.load_step:g} '
                 f'N m at {LOAD_STEP_AT:g} s, FRF from {FRF_AT:g} s -> {bag}')
-    print(f'    done in {run_rig(layers, bag):.1f} s', flush=True)
+    print(f'    done in {run_rig(layers, bag, args.single_process):.1f} s', flush=True)
 
     run = load_run(bag)
     metrics = verification_metrics(run.t, run.omega_L, args.step, LOAD_STEP_AT, FRF_AT)
