@@ -119,7 +119,7 @@ def test_identified_design_matches_the_true_rig_design():
     exp = experiment()
     rig = true_rigs(exp, NOISY, [(0.8, 1.25, 1.2)])[0]
     result = identify_variant(exp, simulate(exp, plant_rigs=rig))
-    T_q_min = 5 * exp.rig.T_s
+    T_q_min = 4 * exp.rig.T_s
     identified, true = tuned_design(result.rig(exp.rig), T_q_min), tuned_design(rig, T_q_min)
     for name in ('K', 'T_q', 'K_p', 'K_i', 'omega_r'):
         assert getattr(identified, name) == pytest.approx(getattr(true, name), rel=0.03), name
@@ -322,9 +322,9 @@ def test_srrc_tune_end_to_end_on_the_sim_backend(tmp_path, run_module):
         assert identified['rig'][name] == pytest.approx(getattr(true, name), rel=0.06), name
     # tuned.yaml is III.E for the identified rig (independently: III.E on the truth).
     tuned = yaml.safe_load((out / 'tuned.yaml').read_text())['/**']['ros__parameters']
-    expected_design = tuned_design(true, 5e-3)
+    expected_design = tuned_design(true, 4e-3)
     assert tuned['control']['K'] == pytest.approx(expected_design.K, abs=0.1)
-    assert tuned['control']['T_q'] >= 5e-3
+    assert tuned['control']['T_q'] >= 4e-3
     # The verification run simulated the same true plant (plant_error rescaled).
     verify = load_experiment([nominal, out / 'identified.yaml', out / 'tuned.yaml',
                               out / 'verify.yaml'])

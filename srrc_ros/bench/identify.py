@@ -52,7 +52,7 @@ CONDITIONS = {
 BOUNDS_PCT = {'noise-free': (1.0, 3.0), 'noisy': (3.0, 6.0)}  # (omega_a, omega_r, J_tot; J's, K_s)
 GLOBAL = ('omega_a', 'omega_r', 'J_total')
 PARTS = ('J_M0', 'J_L', 'K_s')
-T_Q_MIN_SAMPLES = 3.0  # 5 T_s leaves no K >= 1 for the stiffest corners
+T_Q_MIN_SAMPLES = 4.0  # smallest T_q = 4 T_s: eq. 15 allows K >= 1 on every rig of the grid
 STEP, LOAD_STEP, LOAD_AT, VERIFY_S = 10.0, 2.0, 0.5, 1.0
 
 

@@ -73,9 +73,9 @@ def parse_args(argv):
                         help='new directory for the bags, parameter files and report (tune)')
     parser.add_argument('--identify-params', type=Path, default=None,
                         help='the identification overlay (default config/identify.yaml)')
-    parser.add_argument('--tq-min-samples', type=float, default=5.0,
+    parser.add_argument('--tq-min-samples', type=float, default=4.0,
                         help='smallest allowed observer time constant T_q in samples '
-                             '(default 5)')
+                             '(default 4)')
     parser.add_argument('--step', type=float, default=10.0,
                         help='verification speed step [rad/s] (default 10)')
     parser.add_argument('--load-step', type=float, default=2.0,
