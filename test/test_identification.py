@@ -24,6 +24,7 @@ from srrc_ros.core.config import Experiment, load_experiment
 from srrc_ros.core.design import anti_resonance, resonance
 from srrc_ros.core.frequency import zoh_plant
 from srrc_ros.core.identification import (
+    band_limit,
     excitation_window,
     IdentificationError,
     identify,
@@ -60,7 +61,8 @@ def identify_variant(exp, sim, index=None):
     run = sim if index is None else sim.variant(index)
     period, first, _ = excitation_window(exp.excitation, exp.rig.T_s)
     return identify(run.T_M, {'omega_M': run.omega_M, 'omega_L': run.omega_L}, exp.rig.T_s,
-                    period, first, exp.rig, T_M_applied=run.T_M_applied)
+                    period, first, exp.rig, T_M_applied=run.T_M_applied,
+                    f_max=band_limit(exp.excitation))
 
 
 def errors(result, rig):

@@ -31,6 +31,7 @@ import numpy as np
 from srrc_ros.core.config import ControlSettings, Experiment, load_experiment
 from srrc_ros.core.design import anti_resonance, resonance
 from srrc_ros.core.identification import (
+    band_limit,
     excitation_window,
     IdentificationError,
     identify,
@@ -94,7 +95,8 @@ def run_condition(experiment, factors, extra) -> tuple:
             results.append(identify(run.T_M[:end], {'omega_M': run.omega_M[:end],
                                                     'omega_L': run.omega_L[:end]},
                                     base.T_s, period, first, experiment.rig,
-                                    T_M_applied=run.T_M_applied[:end]))
+                                    T_M_applied=run.T_M_applied[:end],
+                                    f_max=band_limit(experiment.excitation)))
         except IdentificationError as error:
             results.append(error)
     return rigs, results

@@ -161,6 +161,11 @@ def periodic_spectra(u, outputs, T_s, period, first, f_max=None) -> Spectra:
         blocks = np.asarray(x, dtype=float)[first:stop].reshape(periods, period)
         if not np.all(np.isfinite(blocks)):
             raise IdentificationError('non-finite samples inside the excitation periods')
+        # A drift of the loop (its slow settling) is no part of the periodic response: its
+        # slope is the mean change from one period to the next, which the periodic part does
+        # not have; removed, it leaks no 1/f spectrum into the harmonics.
+        slope = float(np.mean(blocks[1:] - blocks[:-1])) / period
+        blocks = blocks - slope * np.arange(periods * period).reshape(periods, period)
         return np.fft.rfft(blocks, axis=1) / period
 
     U_all = per_period(u)
@@ -437,6 +442,16 @@ def _result(fit, delay, speed_model, spectra, T_s, scales, snr, fit_load):
             f'{100 * estimates[widest].relative_halfwidth:.3g} % (allowed '
             f'{100 * MAX_INTERVAL:g} %); raise excitation.amplitude or lengthen the run')
     return result
+
+
+def band_limit(excitation) -> float:
+    """
+    The highest frequency fitted [Hz]: 0.6 / bit_period of an M-sequence excitation.
+
+    The sequence's spectrum falls as sinc^2 to a null at 1 / bit_period; beyond 0.6 / bit_period
+    (12 % of its low-frequency power) the torque hardly excites the rig.
+    """
+    return 0.6 / excitation.bit_period
 
 
 def excitation_window(excitation, T_s) -> tuple:

@@ -34,6 +34,7 @@ from srrc_ros.analysis.report import table
 from srrc_ros.core.config import unflatten
 from srrc_ros.core.design import anti_resonance, resonance
 from srrc_ros.core.identification import (
+    band_limit,
     check_rig,
     excitation_window,
     Identification,
@@ -96,7 +97,8 @@ def identify_run(run) -> tuple:
             f'{run.path}: samples are {float(np.median(np.diff(samples))):g} s apart, not '
             f'rig.T_s = {nominal.T_s:g} s')
     result = identify(T_M, outputs, nominal.T_s, period, first, nominal,
-                      T_M_applied=np.asarray(run.T_M_applied, dtype=float)[:end])
+                      T_M_applied=np.asarray(run.T_M_applied, dtype=float)[:end],
+                      f_max=band_limit(excitation))
     return result, nominal
 
 
