@@ -10,6 +10,7 @@ srrc-tune end to end on the sim backend.
 
 import json
 import math
+import re
 
 import helpers
 import numpy as np
@@ -32,8 +33,9 @@ from srrc_ros.core.identification import (
     tuned_design,
 )
 from srrc_ros.core.profiles import Profile
-from srrc_ros.core.rig import RigParams
+from srrc_ros.core.rig import ConfigError, RigParams
 from srrc_ros.core.simulation import simulate
+from srrc_ros.nodes.parameters import check_parameter_files
 from srrc_ros.tools import identify as identify_tool
 from srrc_ros.tools import tune as tune_tool
 
@@ -143,11 +145,48 @@ def test_runs_that_cannot_be_identified_say_why(change, message):
         identify_variant(exp, sim)
 
 
-def test_backlash_is_a_poor_fit_not_a_silent_one():
+@pytest.mark.parametrize('backlash, message', [
+    (0.002, 'the two-inertia model does not fit'),  # residual 10 % > 5 %
+    (0.02, 'does not repeat from period to period'),  # the response is not periodic
+])
+def test_backlash_is_a_poor_fit_not_a_silent_one(backlash, message):
     exp = experiment()
-    rig = RigParams(**{**exp.rig.to_dict(), 'backlash': 0.02})
-    with pytest.raises(IdentificationError, match='does not fit|not determined|not repeat'):
+    rig = RigParams(**{**exp.rig.to_dict(), 'backlash': backlash})
+    with pytest.raises(IdentificationError, match=message):
         identify_variant(exp, simulate(exp, plant_rigs=rig))
+
+
+@pytest.mark.parametrize('section, key, value, message', [
+    ('/**/speed_controller', 'excitation', {'type': 'msequnce'}, 'excitation.type'),
+    ('/**/speed_controller', 'excitation', {'amplitdue': 1.0}, 'unknown excitation'),
+    ('/**', 'rig', {'J_M0': 1.0, 'J_L': 1.0, 'K_s': 1.0, 'speed_noise': -0.1},
+     'speed_noise must be >= 0'),
+    ('/**', 'rig', {'J_M0': 1.0, 'J_L': 1.0, 'K_s': 1.0, 'noise_seed': 1.5},
+     'noise_seed must be an integer'),
+])
+def test_bad_excitation_and_noise_parameters_name_the_key(tmp_path, section, key, value,
+                                                          message):
+    path = tmp_path / 'bad.yaml'
+    document = {section: {'ros__parameters': {key: value}}}
+    if section != '/**':
+        document['/**'] = {'ros__parameters': {'rig': {'J_M0': 1.0, 'J_L': 1.0, 'K_s': 1.0}}}
+    path.write_text(yaml.safe_dump(document))
+    with pytest.raises(ConfigError, match=message):
+        load_experiment(path)
+
+
+@pytest.mark.parametrize('excitation, message', [
+    ({'amplitdue': 1.0}, '`excitation.amplitdue` (did you mean `excitation.amplitude`?)'),
+    ({'type': 'msequnce'}, 'excitation.type'),
+])
+def test_strict_check_names_a_bad_excitation_key(tmp_path, excitation, message):
+    """srrc-rig's check (and every node's) knows the speed controller's excitation.*."""
+    path = tmp_path / 'bad.yaml'
+    path.write_text(yaml.safe_dump({
+        '/**': {'ros__parameters': {'rig': {'J_M0': 1.0, 'J_L': 1.0, 'K_s': 1.0}}},
+        '/**/speed_controller': {'ros__parameters': {'excitation': excitation}}}))
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        check_parameter_files([path])
 
 
 @pytest.mark.parametrize('profile, message', [
