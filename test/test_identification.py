@@ -10,7 +10,10 @@ srrc-tune end to end on the sim backend.
 
 import json
 import math
+from pathlib import Path
 import re
+import signal
+import time
 
 import helpers
 import numpy as np
@@ -104,6 +107,26 @@ def test_fast_discretization_equals_scipy_expm():
         np.testing.assert_allclose(fast_Phi, Phi, rtol=1e-9, atol=1e-14)
         np.testing.assert_allclose(fast_Gamma, Gamma[:, 0], rtol=1e-9, atol=1e-14 * abs(
             Gamma[:, 0]).max())
+
+
+@pytest.mark.parametrize('extra, identifiable', [
+    ({}, ('C_s', 'B_M', 'B_L')),
+    (NOISY, ('C_s',)),
+])
+def test_shaft_damping_and_viscous_friction_where_identifiable(extra, identifiable):
+    exp = experiment()
+    damping = {'C_s': 0.01, 'B_M': 2e-3, 'B_L': 1e-3}
+    rig = RigParams(**{**exp.rig.to_dict(), **damping, **extra})
+    result = identify_variant(exp, simulate(exp, plant_rigs=rig))
+    assert max(errors(result, rig).values()) < (0.03 if extra else 0.01)
+    for name, true in damping.items():
+        estimate = getattr(result, name)
+        assert result.identifiable[name] == (name in identifiable), name
+        if name in identifiable:
+            assert estimate.value == pytest.approx(true, rel=0.1), name
+        else:  # not identifiable with this noise: the interval says so, and holds the truth
+            assert estimate.low <= true <= estimate.high, name
+            assert name not in result.rig_section()
 
 
 def test_zero_delay_loop_and_motor_speed_only():
@@ -403,3 +426,37 @@ def test_srrc_tune_refuses_bad_input(tmp_path, capsys):
         '--params', CONFIG / 'table1_slow_rrc.yaml', '--tq-min-samples', '-1',
         '--bag-dir', tmp_path / 'o3')
     assert not (tmp_path / 'o2').exists() and not (tmp_path / 'o3').exists()
+
+
+def processes_mentioning(text) -> list:
+    """Pids of the processes whose command line contains ``text``."""
+    found = []
+    for entry in Path('/proc').iterdir():
+        if entry.name.isdigit():
+            try:
+                if text in (entry / 'cmdline').read_bytes().decode(errors='replace'):
+                    found.append(int(entry.name))
+            except OSError:
+                continue
+    return found
+
+
+@pytest.mark.ros
+def test_srrc_tune_interrupted_leaves_nothing_running(tmp_path):
+    """SIGTERM during the identification run: srrc-rig and its nodes stop, exit 130."""
+    nominal = tmp_path / 'nominal.yaml'
+    nominal.write_text((CONFIG / 'table1_slow_rrc.yaml').read_text())
+    tune = helpers.start_module('srrc_ros.tools.tune', '--params', nominal, '--bag-dir',
+                                tmp_path / 'tune')
+    try:
+        assert helpers.wait_for_output(tune, '[1/5]', timeout=30), helpers.process_output(tune)
+        deadline = time.monotonic() + 30
+        while len(processes_mentioning(str(nominal))) < 4 and time.monotonic() < deadline:
+            time.sleep(0.1)  # srrc-rig and its nodes are up
+        assert len(processes_mentioning(str(nominal))) >= 4
+        tune.send_signal(signal.SIGTERM)
+        assert tune.wait(timeout=40) == 130
+        assert 'srrc-tune: interrupted' in helpers.process_output(tune)
+        assert processes_mentioning(str(nominal)) == []
+    finally:
+        helpers.stop_process(tune)

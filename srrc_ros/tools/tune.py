@@ -27,6 +27,7 @@ identified. Errors are one line on stderr with exit 1; no process is left runnin
 import argparse
 import math
 from pathlib import Path
+import signal
 import subprocess
 import sys
 import time
@@ -55,6 +56,7 @@ from srrc_ros.tools.identify import estimates_table, identified_document, identi
 
 SIMULATED_BACKENDS = ('sim', 'odrive_can_emulated')  # backends whose plant has plant_error
 LOAD_STEP_AT = 0.5  # [s] load step of the verification run
+RIG_STOP_S = 20.0  # [s] srrc-rig's own stop (5 s per node by default) before SIGKILL
 FRF_AT = 1.0  # [s] start of the verification run's M-sequence on T_M'
 FRF_EXCITATION = {'type': 'msequence', 'start': FRF_AT, 'amplitude': 0.3, 'bits': 7,
                   'bit_period': 0.004}
@@ -94,20 +96,40 @@ def progress(phase: int, text: str) -> None:
 
 
 def run_rig(params: list, bag: Path, single_process: bool = False) -> float:
-    """srrc-rig (lockstep, quiet) on ``params`` recording ``bag``; returns the seconds taken."""
+    """
+    srrc-rig (lockstep, quiet) on ``params`` recording ``bag``; returns the seconds taken.
+
+    Interrupted (SIGINT, SIGTERM), srrc-rig gets SIGINT and stops its nodes itself; SIGKILL
+    only if it has not exited after its own stop timeout.
+    """
     started = time.monotonic()
     command = [sys.executable, '-m', 'srrc_ros.tools.rig', '--quiet', '--bag', str(bag)]
     command += ['--single-process'] if single_process else []
     for path in params:
         command += ['--params', str(path)]
-    result = subprocess.run(command, env=confine_dds(), stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
-    if result.returncode != 0:
-        lines = [line for line in result.stdout.splitlines() if line.strip()]
+    process = subprocess.Popen(command, env=confine_dds(), stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True)
+    try:
+        output, _ = process.communicate()
+    except BaseException:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout=RIG_STOP_S)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+        raise
+    if process.returncode != 0:
+        lines = [line for line in output.splitlines() if line.strip()]
         last = next((line for line in reversed(lines) if 'srrc-rig' in line),
                     lines[-1] if lines else 'no output')
-        raise TuneError(f'srrc-rig failed (exit {result.returncode}) for {bag}: {last}')
+        raise TuneError(f'srrc-rig failed (exit {process.returncode}) for {bag}: {last}')
     return time.monotonic() - started
+
+
+def interrupted(signum, frame) -> None:
+    """SIGTERM handler: unwind like SIGINT, so the running srrc-rig is stopped."""
+    raise KeyboardInterrupt
 
 
 def check_nominal(paths: list) -> tuple:
@@ -234,11 +256,17 @@ def plot_tune(path, f, measured, predicted, run, args) -> str:
 def main(argv: Optional[list] = None) -> int:
     """Entry point of ``srrc-tune``."""
     args = parse_args(argv)
+    previous = signal.signal(signal.SIGTERM, interrupted)
     try:
         return tune(args)
     except (TuneError, IdentificationError, ConfigError) as error:
         print(f'srrc-tune: {error}', file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print('srrc-tune: interrupted; srrc-rig stopped', file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def tune(args) -> int:
