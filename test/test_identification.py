@@ -353,13 +353,15 @@ def test_srrc_tune_end_to_end_on_the_sim_backend(tmp_path, run_module):
     """
     srrc-tune on a noisy simulated rig 20-25 % off its nominal file.
 
-    Its identification run is also the graph == core check with excitation, encoder
-    quantization, seeded speed noise and Coulomb friction: the lockstep graph's bag equals
-    core.simulate of the same files bit for bit.
+    Its identification run is also the graph == core check with excitation, seeded speed
+    noise and Coulomb friction: the lockstep graph's bag equals core.simulate of the same
+    files bit for bit.
     """
     nominal = tmp_path / 'nominal.yaml'
     document = yaml.safe_load((CONFIG / 'table1_slow_rrc.yaml').read_text())
-    document['/**']['ros__parameters']['rig'].update(NOISY)
+    # Speed noise and Coulomb friction; speeds at the sample (no encoder counts), the sensor
+    # the eq. 9/10 and sampled-loop predictions of the report assume.
+    document['/**']['ros__parameters']['rig'].update(NOISY, encoder_cpr=0)
     document['/**/drive']['ros__parameters']['sim'] = {
         'plant_error': {'J_M0': 1.2, 'J_L': 0.8, 'K_s': 1.25}}
     nominal.write_text(yaml.safe_dump(document))
@@ -395,6 +397,15 @@ def test_srrc_tune_end_to_end_on_the_sim_backend(tmp_path, run_module):
     for name in ('J_M0', 'J_L', 'K_s'):
         assert getattr(verify.true_rig, name) == pytest.approx(getattr(true, name), rel=1e-9)
     assert verify.rig.K_s == pytest.approx(identified['rig']['K_s'])
+    # The measured omega/T_M' of the verification run is the predicted sampled loop.
+    f, measured = tune_tool.measured_frf(load_run(out / 'verify'), verify.rig)
+    predicted = tune_tool.predicted_frf(f, verify.rig, verify.control.design(verify.rig), 1)
+    band = f <= 2.0 * anti_resonance(verify.rig.J_L, verify.rig.K_s) / (2.0 * math.pi)
+    for channel, key in (('omega_M', 'sampled_M'), ('omega_L', 'sampled_L')):
+        relative = np.abs(measured[channel] - predicted[key]) / np.abs(predicted[key])
+        # Up to 2 omega_a; above it the well-damped loop's response sinks into the speed
+        # noise of four averaged periods.
+        assert np.median(relative[band]) < 0.05, (channel, relative[band])
     report = (out / 'report.md').read_text()
     for heading in ('## Identified rig against nominal', '## Design (III.E)', 'eq. 10',
                     '## Verification step metrics', 'overshoot of omega_L'):

@@ -12,7 +12,7 @@ config/odrive_virtual.yaml):
    K from step (4) with the smallest allowed T_q = ``--tq-min-samples`` x T_s, T_q by
    eq. 15, the PI by eq. 17, 18) -> ``DIR/tuned.yaml``;
 4. verification run: srrc-rig with NOMINAL + identified.yaml + tuned.yaml + verify.yaml
-   (a speed step at 0, a load step, then an M-sequence on T_M' for the FRF) ->
+   (a speed step at 0, a load step from 0.5 s to 0.85 s, then an M-sequence on T_M' for the FRF) ->
    ``DIR/verify``;
 5. ``DIR/report.md`` (+ ``DIR/tune.png``): identified against nominal, the predicted FRF
    omega_M/T_M', omega_L/T_M' (eq. 9, 10, and the sampled loop with the identified delay)
@@ -56,9 +56,10 @@ from srrc_ros.tools.identify import estimates_table, identified_document, identi
 
 SIMULATED_BACKENDS = ('sim', 'odrive_can_emulated')  # backends whose plant has plant_error
 LOAD_STEP_AT = 0.5  # [s] load step of the verification run
+LOAD_OFF_AT = 0.85  # [s] the load torque is removed again before the FRF excitation
 RIG_STOP_S = 20.0  # [s] srrc-rig's own stop (5 s per node by default) before SIGKILL
 FRF_AT = 1.0  # [s] start of the verification run's M-sequence on T_M'
-FRF_EXCITATION = {'type': 'msequence', 'start': FRF_AT, 'amplitude': 0.3, 'bits': 7,
+FRF_EXCITATION = {'type': 'msequence', 'start': FRF_AT, 'amplitude': 0.6, 'bits': 7,
                   'bit_period': 0.004}
 
 
@@ -85,8 +86,8 @@ def parse_args(argv):
     parser.add_argument('--single-process', action='store_true',
                         help="srrc-rig's --single-process: the control nodes in one process "
                              '(faster start)')
-    parser.add_argument('--frf-periods', type=int, default=2,
-                        help='M-sequence periods averaged in the verification FRF (default 2)')
+    parser.add_argument('--frf-periods', type=int, default=4,
+                        help='M-sequence periods averaged in the verification FRF (default 4)')
     return parser.parse_args(argv)
 
 
@@ -187,8 +188,8 @@ def verify_document(args, duration: float, plant: dict) -> dict:
             'reference': {'type': 'step', 'start': 0.0, 'amplitude': args.step},
             'excitation': dict(FRF_EXCITATION)}},
         '/**/disturbance_injector': {'ros__parameters': {
-            'disturbance': {'type': 'step', 'start': LOAD_STEP_AT,
-                            'amplitude': args.load_step}}},
+            'disturbance': {'type': 'piecewise', 'times': [LOAD_STEP_AT, LOAD_OFF_AT],
+                            'values': [args.load_step, 0.0]}}},
     }
     if plant['rig']:
         document['/**'] = {'ros__parameters': {'rig': plant['rig']}}
@@ -325,7 +326,7 @@ def tune(args) -> int:
     print(f'    done in {run_rig(layers, bag, args.single_process):.1f} s', flush=True)
 
     run = load_run(bag)
-    metrics = verification_metrics(run.t, run.omega_L, args.step, LOAD_STEP_AT, FRF_AT)
+    metrics = verification_metrics(run.t, run.omega_L, args.step, LOAD_STEP_AT, LOAD_OFF_AT)
     f, measured = measured_frf(run, rig)
     predicted = predicted_frf(f, rig, design, result.delay_samples)
     peak, peak_at = load_response_peak(rig, rig, design, min(result.delay_samples, 1))
@@ -369,6 +370,10 @@ def report_text(args, result, nominal, design, metrics, f, measured, predicted, 
         'as torque_reference) at the harmonics nearest 0.25 .. 3 ω_a of the identified rig; '
         '"sampled" is core.frequency.sampled_loop_response with the identified delay.', '',
         table(frf_header, frf_rows(f, measured, predicted, design.omega_a)), '',
+        *([('The rig measures speed as a difference of encoder counts (identified speed '
+            'model): the predictions assume the speed at the sample, so the measured loop '
+            'lags by about a further ω T_s / 2.'), ''] if result.speed_model == 'difference'
+          else []),
         '## Verification step metrics', '',
         table(['metric', 'value'], metric_rows), '',
         '![FRF and step response](tune.png)', ''])
