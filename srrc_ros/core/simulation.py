@@ -8,8 +8,10 @@ commands T_L(t_k); the plant integrates [t_k, t_k+1] with the applied torques,
 which are the commands of sample k, or of sample k-1 with ``delay_samples = 1`` (the
 computation delay of a digital drive), or as old as ``applied_age`` says (a realtime run's
 record). The speed controller's anti-windup gets the motor torque applied over the previous
-period, as the nodes get it from ``joint_states``. The ROS graph in lockstep runs exactly
-these steps through the same core blocks, so both give the same numbers.
+period, as the nodes get it from ``joint_states``. An ``Experiment.excitation`` profile is
+added to the first stage's output (T_M') before the second stage, as the speed_controller
+node adds it to what it publishes (docs/architecture.md §10). The ROS graph in lockstep runs
+exactly these steps through the same core blocks, so both give the same numbers.
 """
 
 from dataclasses import dataclass, fields
