@@ -35,6 +35,7 @@ from srrc_ros.core.identification import (
     sampled_motor_plant,
     tuned_design,
 )
+from srrc_ros.core.plant import TwoInertiaPlant
 from srrc_ros.core.profiles import Profile
 from srrc_ros.core.rig import ConfigError, RigParams
 from srrc_ros.core.simulation import simulate
@@ -96,6 +97,27 @@ def test_hidden_truth_rigs_within_the_issue_bounds(condition, extra, bounds, spe
         assert result.delay_samples == exp.delay_samples
         assert result.speed_model == speed_model
         assert result.residual < 0.05 and result.snr > 30.0
+
+
+def test_speed_noise_is_seeded_white_and_of_the_given_size():
+    """rig.speed_noise: N(0, sigma) on both speeds, the same sequence for the same seed."""
+    rig = RigParams(J_M0=4e-3, J_L=3e-3, K_s=39.0, speed_noise=0.2, noise_seed=5)
+
+    def readings(r, n=20000):
+        plant = TwoInertiaPlant(r)
+        return np.array([plant.measure()[2:] for _ in range(n)])
+
+    first, again = readings(rig), readings(rig)
+    np.testing.assert_array_equal(first, again)  # deterministic: graph == core can hold
+    assert np.std(first, axis=0) == pytest.approx([0.2, 0.2], rel=0.03)
+    assert abs(np.mean(first)) < 0.01  # the plant is at rest: only the noise
+    assert abs(np.corrcoef(first[1:, 0], first[:-1, 0])[0, 1]) < 0.03  # white
+    other = readings(RigParams(**{**rig.to_dict(), 'noise_seed': 6}), 100)
+    assert not np.array_equal(other, first[:100])
+    batch = TwoInertiaPlant([rig, rig.scaled(J_L=1.1)])
+    motor = np.array([batch.measure()[2] for _ in range(2000)])
+    assert abs(np.corrcoef(motor[:, 0], motor[:, 1])[0, 1]) < 0.1  # variants independent
+    assert readings(RigParams(J_M0=4e-3, J_L=3e-3, K_s=39.0), 10).max() == 0.0  # default off
 
 
 def test_fast_discretization_equals_scipy_expm():
