@@ -12,6 +12,8 @@
 /**:
   ros__parameters:
     control:
+      type: rrc           # the two-stage controller, whatever the nominal file runs
+      feedback: motor     # the PI on motor speed (stable on any shaft)
       K: 1.0              # no resonance ratio feedback: T_M = T_M' (a plain PI)
       T_q: auto
       K_p: auto           # eq. 17 with T_omega below
