@@ -235,3 +235,26 @@ def sockets_of(pids, tables=SOCKET_TABLES):
                     found.append(Socket(pid, table, ip, port,
                                         proc_net_address(fields[2])[0], fields[3]))
     return found
+
+
+# -- the shipped parameter files ----------------------------------------------------------------
+
+CONFIG_DIR = REPO_ROOT / 'config'
+OVERLAY_BASE = CONFIG_DIR / 'table1_slow_rrc.yaml'  # what an overlay file is layered after
+
+
+def shipped_runs():
+    """
+    ``{name: [parameter files]}`` of every shipped config a run can start from.
+
+    A complete file runs alone; an overlay (no ``rig`` under ``/**``, e.g. identify.yaml)
+    runs layered after the Table I slow RRC file, as its header says.
+    """
+    import yaml
+
+    runs = {}
+    for path in sorted(CONFIG_DIR.glob('*.yaml')):
+        document = yaml.safe_load(path.read_text()) or {}
+        shared = (document.get('/**') or {}).get('ros__parameters') or {}
+        runs[path.stem] = [path] if 'rig' in shared else [OVERLAY_BASE, path]
+    return runs

@@ -95,9 +95,9 @@ def test_quick_demo_writes_every_artifact(tmp_path, run_module):
     assert 'report:' in result.stdout and 'REPRODUCED' in result.stdout
 
 
-@pytest.mark.parametrize('name', sorted(p.name for p in CONFIG.glob('*.yaml')))
+@pytest.mark.parametrize('name', sorted(helpers.shipped_runs()))
 def test_configs_do_not_pin_the_ideal_zero_delay_loop(name):
-    assert load_experiment(CONFIG / name).delay_samples == 1
+    assert load_experiment(helpers.shipped_runs()[name]).delay_samples == 1
 
 
 def test_fig7_error_plants_cover_every_sign_corner_and_the_10_to_20_percent_band():

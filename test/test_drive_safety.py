@@ -28,7 +28,7 @@ from srrc_ros.drives.safety import (
 MS = 1_000_000  # ns
 HOUR = 3600 * 10**9
 TABLE1 = RigParams(J_M0=4.016e-3, J_L=2.921e-3, K_s=39.21, T_M_max=3.84, T_s=1e-3)
-CONFIGS = sorted((helpers.REPO_ROOT / 'config').glob('*.yaml'))
+CONFIGS = helpers.shipped_runs()
 
 
 def realtime_gate(samples=10, first=5 * HOUR):
@@ -136,10 +136,10 @@ def run_supervisor(result, rig, limits=None):
     return None, None
 
 
-@pytest.mark.parametrize('path', CONFIGS, ids=[p.stem for p in CONFIGS])
+@pytest.mark.parametrize('name', sorted(CONFIGS))
 @pytest.mark.parametrize('delay', [0, 1])
-def test_shipped_configs_run_clean_with_the_default_limits(path, delay):
-    experiment = dataclasses.replace(load_experiment(path), delay_samples=delay)
+def test_shipped_configs_run_clean_with_the_default_limits(name, delay):
+    experiment = dataclasses.replace(load_experiment(CONFIGS[name]), delay_samples=delay)
     if not experiment.duration:
         experiment = dataclasses.replace(experiment, duration=3.0)
     result = simulate(experiment)

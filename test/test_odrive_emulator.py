@@ -23,10 +23,16 @@ def drive_section(path):
     return RigParams.from_dict(drive['rig']), drive, flatten(drive[drive['backend']])
 
 
-def test_tool_realtime_with_backend_and_heartbeat_loss(repo_root, capsys):
+def test_tool_realtime_with_backend_and_heartbeat_loss(repo_root, tmp_path, capsys):
     """Emulator tool on its own thread (wall clock), backend without emulate on the same bus."""
     channel = f'odrive-rt-{next(_channels)}'
-    rig, _, options = drive_section(repo_root / 'config' / 'odrive_virtual.yaml')
+    # This thread sends the torque commands: a 0.5 s watchdog, so a stall of this loop on a
+    # loaded machine is not taken for the heartbeat loss under test (the emulator's watchdog
+    # has tests of its own).
+    params = tmp_path / 'odrive_virtual.yaml'
+    params.write_text((repo_root / 'config' / 'odrive_virtual.yaml').read_text().replace(
+        'watchdog_timeout: 0.05', 'watchdog_timeout: 0.5'))
+    rig, _, options = drive_section(params)
     options = {key: value for key, value in options.items() if key in ODriveCanDrive.OPTIONS}
     options.update(channel=channel, feedback_timeout=0.1, heartbeat_timeout=0.3)
     backend = ODriveCanDrive(rig, options, time.monotonic_ns)
@@ -34,7 +40,7 @@ def test_tool_realtime_with_backend_and_heartbeat_loss(repo_root, capsys):
     result = {}
     tool = threading.Thread(target=lambda: result.setdefault('code', odrive_emulator.main([
         '--interface', 'virtual', '--channel', channel, '--duration', '2.5',
-        '--params', str(repo_root / 'config' / 'odrive_virtual.yaml'),
+        '--params', str(params),
         '--progress-period', '0.5', '--fault', 'heartbeat_loss:motor@1.0'])))
     tool.start()
     try:
