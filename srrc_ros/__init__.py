@@ -43,17 +43,26 @@ DDS_ENV = {
 DDS_ENV_UNSET = ('ROS_LOCALHOST_ONLY',)
 
 
-def fastdds_profile_path() -> 'Path':  # noqa: F821 - pathlib.Path, imported in the function
-    """Return the path of config/fastdds_shm.xml: repo checkout, or colcon/pip install share/."""
+def config_path(name) -> 'Path':  # noqa: F821 - pathlib.Path, imported in the function
+    """
+    Path of the file ``name`` of the package's config/ directory.
+
+    The source checkout's config/ or an install's share/srrc_ros/config/, the nearest above
+    this package; FileNotFoundError when neither holds the file.
+    """
     from pathlib import Path
 
     here = Path(__file__).resolve().parent
     for base in here.parents:
-        for candidate in (base / 'config' / FASTDDS_PROFILE,
-                          base / 'share' / 'srrc_ros' / 'config' / FASTDDS_PROFILE):
+        for candidate in (base / 'config' / name, base / 'share' / 'srrc_ros' / 'config' / name):
             if candidate.is_file():
                 return candidate
-    raise FileNotFoundError(f'{FASTDDS_PROFILE} not found above {here}')
+    raise FileNotFoundError(f'config/{name} not found above {here}')
+
+
+def fastdds_profile_path() -> 'Path':  # noqa: F821 - pathlib.Path, imported in the function
+    """Return the path of config/fastdds_shm.xml: repo checkout, or colcon/pip install share/."""
+    return config_path(FASTDDS_PROFILE)
 
 
 def dds_env(environ=None) -> dict:

@@ -9,7 +9,7 @@ import pytest
 
 from srrc_ros.core import design as d
 from srrc_ros.core.blocks import ResonanceRatioControl, SpeedController
-from srrc_ros.core.config import ControlSettings, Experiment
+from srrc_ros.core.config import controller_for_design, ControlSettings, Experiment
 from srrc_ros.core.controllers import (
     build_controller,
     Controller,
@@ -18,9 +18,10 @@ from srrc_ros.core.controllers import (
     LinearForm,
     ResonanceRatioController,
 )
-from srrc_ros.core.frequency import sampled_loop_response, zoh_plant
+from srrc_ros.core.frequency import sampled_loop_response
 from srrc_ros.core.profiles import Profile
 from srrc_ros.core.rig import ConfigError, RigParams
+from srrc_ros.core.sampled import zoh_plant
 from srrc_ros.core.simulation import simulate
 
 RIG = RigParams(J_M0=4.016e-3, J_L=2.921e-3, K_s=39.21, T_M_max=3.84, T_s=1e-3)
@@ -152,7 +153,7 @@ def test_rrc_sampled_response_through_the_seam_equals_the_previous_solve(K, feed
     plant = RIG.scaled(J_L=1.2, C_s=1.0)
     design = d.design(RIG, K, b=0.5)
     seam = sampled_loop_response(omega, plant, RIG, design, feedback, delay)
-    controller = ResonanceRatioController.from_design(RIG, design, feedback)
+    controller = controller_for_design(RIG, design, feedback=feedback)
     assert_array_equal(sampled_loop_response(omega, plant, RIG, controller, 'unused', delay)
                        ['omega_L/omega_ref'], seam['omega_L/omega_ref'])
     before = previous_sampled_loop(omega, plant, RIG, design, feedback, delay)

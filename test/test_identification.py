@@ -26,7 +26,6 @@ from srrc_ros.analysis.loading import load_run
 from srrc_ros.bag.writer import BagWriter
 from srrc_ros.core.config import Experiment, load_experiment
 from srrc_ros.core.design import anti_resonance, resonance
-from srrc_ros.core.frequency import zoh_plant
 from srrc_ros.core.identification import (
     band_limit,
     excitation_window,
@@ -38,6 +37,7 @@ from srrc_ros.core.identification import (
 from srrc_ros.core.plant import TwoInertiaPlant
 from srrc_ros.core.profiles import Profile
 from srrc_ros.core.rig import ConfigError, RigParams
+from srrc_ros.core.sampled import zoh_plant
 from srrc_ros.core.simulation import simulate
 from srrc_ros.nodes.parameters import check_parameter_files
 from srrc_ros.tools import identify as identify_tool
@@ -121,7 +121,7 @@ def test_speed_noise_is_seeded_white_and_of_the_given_size():
 
 
 def test_fast_discretization_equals_scipy_expm():
-    """The fit's ZOH (scaling and squaring of a Taylor series) is core.frequency.zoh_plant."""
+    """The fit's ZOH (scaling and squaring of a Taylor series) is core.sampled.zoh_plant."""
     for rig in (RigParams(J_M0=4e-3, J_L=3e-3, K_s=39.0, C_s=0.01, B_M=1e-3, B_L=2e-3),
                 RigParams(J_M0=1e-4, J_L=5e-2, K_s=900.0)):
         Phi, Gamma = zoh_plant(rig, 1e-3)

@@ -17,8 +17,9 @@ import yaml
 
 from srrc_ros.core.config import ControlSettings, load_experiment
 from srrc_ros.core.controllers import build_controller, CONTROLLERS, PidController
-from srrc_ros.core.frequency import closed_loop_poles, sampled_loop_response, zoh_plant
+from srrc_ros.core.frequency import closed_loop_poles, sampled_loop_response
 from srrc_ros.core.rig import ConfigError, RigParams
+from srrc_ros.core.sampled import zoh_plant
 from srrc_ros.core.simulation import monte_carlo_rigs, simulate
 from srrc_ros.core.tuning import pid_cost
 from srrc_ros.nodes.parameters import check_parameter_files, CONTROL_PARAMS

@@ -28,6 +28,7 @@ import time
 
 import numpy as np
 
+from srrc_ros import config_path
 from srrc_ros.core.config import ControlSettings, Experiment, load_experiment
 from srrc_ros.core.design import anti_resonance, resonance
 from srrc_ros.core.identification import (
@@ -41,7 +42,6 @@ from srrc_ros.core.identification import (
 )
 from srrc_ros.core.profiles import Profile
 from srrc_ros.core.simulation import simulate
-from srrc_ros.tools.common import config_path
 
 SPREAD = 0.3
 RANDOM_DRAWS = 13

@@ -21,7 +21,13 @@ import fnmatch
 
 import yaml
 
-from srrc_ros.core.controllers import controller_class, CONTROLLERS, DEFAULT_TYPE
+from srrc_ros.core.controllers import (
+    build_controller,
+    Controller,
+    controller_class,
+    CONTROLLERS,
+    DEFAULT_TYPE,
+)
 from srrc_ros.core.controllers.params import check_fields, section_class, Spec
 from srrc_ros.core.controllers.rrc import FEEDBACK_SIGNALS  # noqa: F401 (re-exported)
 from srrc_ros.core.profiles import Profile
@@ -105,6 +111,16 @@ class ControlSettings(_ControlFields):
         For 'rrc' the core.design.Design of the procedure III.E (core.design.design).
         """
         return controller_class(self.type).resolve(rig, self)
+
+
+def controller_for_design(rig, design, type=DEFAULT_TYPE, **settings) -> Controller:
+    """
+    The ``type`` controller for the nominal ``rig`` with an already resolved ``design``.
+
+    ``settings``: other ``control`` fields (e.g. ``feedback='load'`` for 'rrc'); the rest
+    keep their defaults. For loops written by hand and the PID tuner's candidates.
+    """
+    return build_controller(rig, ControlSettings(type=type, **settings), design)
 
 
 @dataclass(frozen=True)

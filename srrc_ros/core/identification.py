@@ -9,7 +9,7 @@ averaged spectra of the motor torque command ``U_k`` and of a measured speed ``Y
 friction of one sign and the working speed only touch DC, which is left out). The spread of
 the per-period spectra gives the noise of each harmonic.
 
-The model ``G`` is the sampled two-inertia plant of core.frequency.zoh_plant (parameters
+The model ``G`` is the sampled two-inertia plant of core.sampled.zoh_plant (parameters
 J_M0, J_L, K_s, shaft damping C_s, viscous B_M, B_L), driven by the command ``d`` samples
 late (the loop's sample delay), and seen either as the speed at the sample
 ('instantaneous') or as the backward difference of the angle over the last period
@@ -30,8 +30,8 @@ import math
 import numpy as np
 
 from srrc_ros.core.design import anti_resonance
-from srrc_ros.core.frequency import plant_matrices
 from srrc_ros.core.rig import ConfigError, RigParams
+from srrc_ros.core.sampled import plant_matrices
 
 CHANNELS = ('omega_M', 'omega_L')
 SPEED_MODELS = ('instantaneous', 'difference')
@@ -192,7 +192,7 @@ def sampled_motor_plant(rig, T_s) -> tuple:
     """
     ``(Phi, Gamma_M)``: the zero-order-hold plant over ``T_s`` for the motor torque input.
 
-    The plant of core.frequency.plant_matrices, as core.frequency.zoh_plant discretizes it.
+    The plant of core.sampled.plant_matrices, as core.sampled.zoh_plant discretizes it.
 
     Computed by scaling and squaring of a 12-term Taylor series (agrees with
     scipy.linalg.expm to 1e-9 relative, test/test_identification.py) at a fraction of its
@@ -240,7 +240,7 @@ def model_response(f, T_s, J_M0, J_L, K_s, C_s=0.0, B_M=0.0, B_L=0.0, delay=0,
 
 @dataclass(frozen=True)
 class _Plant:
-    """The fields of RigParams that core.frequency.plant_matrices reads (no validation)."""
+    """The fields of RigParams that core.sampled.plant_matrices reads (no validation)."""
 
     J_M0: float
     J_L: float

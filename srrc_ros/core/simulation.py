@@ -19,7 +19,8 @@ import math
 
 import numpy as np
 
-from srrc_ros.core.controllers import build_controller, ResonanceRatioController
+from srrc_ros.core.config import controller_for_design
+from srrc_ros.core.controllers import build_controller
 from srrc_ros.core.plant import TwoInertiaPlant
 from srrc_ros.core.rig import sample_time
 
@@ -67,7 +68,7 @@ class ClosedLoop:
 
     def __init__(self, nominal, design, feedback='motor'):
         self.feedback = feedback
-        self.controller = ResonanceRatioController.from_design(nominal, design, feedback)
+        self.controller = controller_for_design(nominal, design, feedback=feedback)
 
     def update(self, omega_ref, omega_M, omega_L, T_M_applied=None) -> tuple:
         """

@@ -28,7 +28,9 @@ import math
 
 import numpy as np
 
-from srrc_ros.core.controllers.pid import design_pid, PidController
+from srrc_ros.core.config import controller_for_design
+from srrc_ros.core.controllers.pid import design_pid
+from srrc_ros.core.design import anti_resonance
 from srrc_ros.core.frequency import closed_loop_poles, sampled_loop_response
 from srrc_ros.core.simulation import simulate
 
@@ -56,7 +58,7 @@ def pid_cost(experiment, design, plants=None) -> float:
     """The cost of the module docstring for a PidDesign on ``experiment`` (lower is better)."""
     rig = experiment.rig
     plants = corner_rigs(rig) if plants is None else plants
-    controller = PidController.from_design(rig, design)
+    controller = controller_for_design(rig, design, 'pid')
     radius = max(float(np.max(np.abs(closed_loop_poles(p, controller,
                                                        experiment.delay_samples))))
                  for p in plants)
@@ -64,9 +66,9 @@ def pid_cost(experiment, design, plants=None) -> float:
         return UNSTABLE_COST + radius
     r, t_r, T_d, t_d = _events(experiment)
     J = rig.J_M0 + rig.J_L
-    omega_a = math.sqrt(rig.K_s / rig.J_L)
+    omega_a = anti_resonance(rig.J_L, rig.K_s)
     run = simulate(experiment, plant_rigs=list(plants),
-                   controller=PidController.from_design(rig, design))
+                   controller=controller_for_design(rig, design, 'pid'))
     t = run.t[:, None]
     error = np.abs(run.omega_L - run.omega_ref)
     before = (t >= t_r) & (t < t_d)

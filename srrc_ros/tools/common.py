@@ -5,7 +5,7 @@ from pathlib import Path
 
 import yaml
 
-from srrc_ros import confine_this_process, dds_env  # noqa: F401 - re-exported for tools
+from srrc_ros import config_path, confine_this_process, dds_env  # noqa: F401 - re-exported
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1]
 FOXGLOVE_PORT = 8765  # default port of the Foxglove live view (srrc-rig, srrc-replay)
@@ -20,23 +20,6 @@ def port_number(text) -> int:
     if not 0 <= value <= 65535:
         raise argparse.ArgumentTypeError(f'must be in [0, 65535], got {value}')
     return value
-
-
-def share_dir() -> Path:
-    """The package's share directory: the source checkout, or the colcon/ament install."""
-    checkout = PACKAGE_DIR.parent
-    if (checkout / 'config').is_dir() and (checkout / 'package.xml').is_file():
-        return checkout
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory('srrc_ros'))
-    except (ImportError, LookupError):
-        return checkout
-
-
-def config_path(name) -> Path:
-    """Path of a file in the package's config/ directory."""
-    return share_dir() / 'config' / name
 
 
 def confine_dds(env=None) -> dict:

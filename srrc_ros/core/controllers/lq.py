@@ -1,7 +1,7 @@
 """
 State feedback with integral action, designed by discrete LQ (type 'lq'; docs/architecture.md §3).
 
-Design model (nominal rig, sampled at T_s by a zero-order hold, core.frequency.zoh_plant): the
+Design model (nominal rig, sampled at T_s by a zero-order hold, core.sampled.zoh_plant): the
 plant state ``x = [theta_M - theta_L, omega_M, omega_L]`` (the mean angle does not matter to a
 speed loop), the one-sample computation delay as a state (``u_prev``, the command of the
 previous sample, which is the torque the drive applies now) and the integral of the motor
@@ -43,6 +43,7 @@ from srrc_ros.core.blocks import APPLIED_TORQUE_TOLERANCE, saturate
 from srrc_ros.core.controllers.base import Controller, integral_hold, LinearForm
 from srrc_ros.core.controllers.params import Spec
 from srrc_ros.core.rig import ConfigError
+from srrc_ros.core.sampled import reduced_plant
 
 _R, _TH_M, _TH_L, _W_M, _W_L = range(5)  # LinearForm input positions
 SENSORS = ('motor', 'motor_load')
@@ -52,7 +53,7 @@ def augmented_model(Phi, Gamma, T_s) -> tuple:
     """
     The design model ``z = [twist, omega_M, omega_L, u_prev, q]``: ``(A (5, 5), B (5, 1))``.
 
-    ``Phi``, ``Gamma`` from core.frequency.reduced_plant; see the module docstring (the reference
+    ``Phi``, ``Gamma`` from core.sampled.reduced_plant; see the module docstring (the reference
     enters as a shift of the rest state).
     """
     A = np.zeros((5, 5))
@@ -124,7 +125,6 @@ def design_lq(rig, sensors='motor', bandwidth=math.nan, q_integral=1.0, q_speed=
                           f'rate 1/T_s = {1.0 / rig.T_s:g} rad/s')
     if q_integral <= 0.0:
         raise ConfigError(f'control.lq.q_integral must be > 0, got {q_integral!r}')
-    from srrc_ros.core.frequency import reduced_plant
 
     J = rig.J_M0 + rig.J_L
     Phi, Gamma = reduced_plant(rig, rig.T_s)

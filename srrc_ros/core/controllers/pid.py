@@ -111,13 +111,6 @@ class PidController(Controller):
         s = settings.pid
         return design_pid(rig, s.K_p, s.K_i, s.K_d, s.b, s.T_f)
 
-    @classmethod
-    def from_design(cls, rig, design) -> 'PidController':
-        """The controller for a resolved PidDesign (the tuner's candidates)."""
-        from srrc_ros.core.config import ControlSettings  # config imports the registry
-
-        return cls(rig, ControlSettings(type='pid'), design)
-
     def reset(self) -> None:
         """Rig at rest: empty integral, no derivative."""
         self.integral = 0.0

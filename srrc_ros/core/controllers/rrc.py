@@ -68,13 +68,6 @@ class ResonanceRatioController(Controller):
                       K_p=settings.K_p, K_i=settings.K_i, b=settings.b,
                       T_omega=settings.T_omega, integral_ratio=settings.integral_ratio)
 
-    @classmethod
-    def from_design(cls, rig, design, feedback='motor') -> 'ResonanceRatioController':
-        """The controller for a resolved core.design.Design and a fed-back speed."""
-        from srrc_ros.core.config import ControlSettings  # config imports the registry
-
-        return cls(rig, ControlSettings(feedback=feedback), design)
-
     def reset(self) -> None:
         """Clear the integral and the observer (rig at rest)."""
         self.speed.reset()
