@@ -34,7 +34,7 @@ class TwoInertiaPlant:
     ``noise_seed``. State arrays are 0-d for one rig and shaped ``(len(rigs),)`` for a list.
     """
 
-    def __init__(self, rigs):
+    def __init__(self, rigs) -> None:
         batched = isinstance(rigs, (list, tuple))
         rig_list = list(rigs) if batched else [rigs]
         first = rig_list[0]

@@ -2,6 +2,10 @@
 
 from dataclasses import asdict, dataclass, fields, replace
 import math
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
 
 NS_PER_S = 1_000_000_000
 
@@ -130,6 +134,6 @@ class RigParams:
                                 for k, v in factors.items()})
 
 
-def sample_time(stamp_ns):
+def sample_time(stamp_ns) -> 'float | np.ndarray':
     """Time in seconds of a sample stamped ``stamp_ns`` (one conversion used everywhere)."""
     return stamp_ns / NS_PER_S

@@ -66,7 +66,7 @@ class ClosedLoop:
     over the period that just ended, against the nominal torque limit ``nominal.T_M_max``.
     """
 
-    def __init__(self, nominal, design, feedback='motor'):
+    def __init__(self, nominal, design, feedback='motor') -> None:
         self.feedback = feedback
         self.controller = controller_for_design(nominal, design, feedback=feedback)
 

@@ -21,7 +21,7 @@ class SimDrive(DriveBackend):
     supports_lockstep = True
     simulated_time = True
 
-    def __init__(self, rig, options, clock_ns):
+    def __init__(self, rig, options, clock_ns) -> None:
         """See DriveBackend; builds the true plant at once so bad factors fail at configure."""
         super().__init__(rig, options, clock_ns)
         factors = {key.split('.', 1)[1]: check_positive(key, value)
@@ -36,10 +36,10 @@ class SimDrive(DriveBackend):
         self.held = (0.0, 0.0)
         self.sample_index = 0
 
-    def enable(self):
+    def enable(self) -> None:
         """Nothing to switch on in a simulation."""
 
-    def read(self):
+    def read(self) -> Feedback:
         """Measure the plant; effort = torques applied over the period that just ended."""
         theta_M, theta_L, omega_M, omega_L = self.plant.measure()
         return Feedback(position=(float(theta_M), float(theta_L)),
@@ -47,19 +47,19 @@ class SimDrive(DriveBackend):
                         effort=tuple(float(v) for v in self.applied),
                         stamp_ns=self.sample_index * self.rig.period_ns)
 
-    def apply(self, T_M, T_L):
+    def apply(self, T_M, T_L) -> None:
         """Hold these torques [N m] over the next period."""
         self.held = (T_M, T_L)
 
-    def advance(self):
+    def advance(self) -> None:
         """Integrate one control period."""
         self.applied = self.plant.step(*self.held)
         self.sample_index += 1
 
-    def disable(self):
+    def disable(self) -> None:
         """Zero torque."""
         self.held = (0.0, 0.0)
 
-    def status(self):
+    def status(self) -> BackendStatus:
         """Report the true plant's parameter errors (built once: called every sample)."""
         return self.fixed_status

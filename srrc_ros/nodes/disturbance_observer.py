@@ -42,7 +42,7 @@ PENDING_LIMIT = 100  # unpaired samples kept before the oldest are dropped
 class DisturbanceObserverNode(Node, SrrcNode):
     """The observer and resonance ratio feedback as an rclpy node (see module docstring)."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs) -> None:
         super().__init__('disturbance_observer', **kwargs)
         self.init_run_state()
         declare(self, RIG_PARAMS + CONTROL_PARAMS + DIAGNOSTIC_PARAMS)

@@ -60,7 +60,7 @@ class Param(Spec):
         values.update(name=prefix + spec.name, **changes)
         return cls(**values)
 
-    def descriptor(self):
+    def descriptor(self) -> 'ParameterDescriptor':  # noqa: F821
         """The rclpy ParameterDescriptor of this parameter."""
         from rcl_interfaces.msg import (
             FloatingPointRange,
@@ -126,7 +126,7 @@ def control_params() -> list:
 CONTROL_PARAMS = control_params()
 
 
-def profile_params(section, default_type='none'):
+def profile_params(section, default_type='none') -> list:
     """Parameter table of a profile section (``reference`` or ``disturbance``)."""
     defaults = Profile()
     return [
@@ -164,19 +164,19 @@ DIAGNOSTIC_PARAMS = [
 
 # --- declaring on a node (rclpy) ---------------------------------------------------------------
 
-def declare(node, table):
+def declare(node, table) -> None:
     """Declare every parameter of ``table`` on ``node``."""
     node.declare_parameters('', [(p.name, p.default, p.descriptor()) for p in table])
 
 
-def current(node, table, prefix=''):
+def current(node, table, prefix='') -> dict:
     """Current values of the table's parameters under ``prefix`` as a nested dict."""
     flat = {p.name[len(prefix):]: node.get_parameter(p.name).value
             for p in table if p.name.startswith(prefix)}
     return unflatten(flat)
 
 
-def overlay(node, table, overrides, prefix):
+def overlay(node, table, overrides, prefix) -> dict:
     """Nested values of ``prefix`` with ``overrides`` applied over the node's current ones."""
     flat = {p.name: node.get_parameter(p.name).value for p in table}
     flat.update({k: v for k, v in overrides.items() if k in flat})
@@ -185,7 +185,7 @@ def overlay(node, table, overrides, prefix):
 
 # --- the suite's schema, read from the node modules --------------------------------------------
 
-def node_schema(node):
+def node_schema(node) -> dict:
     """
     ``{name: Param}`` of every parameter node ``node`` declares (backend options excluded).
 
@@ -200,14 +200,14 @@ def node_schema(node):
     return schema
 
 
-def backend_schema(backend):
+def backend_schema(backend) -> dict:
     """``{name: Param}`` of the options of drive backend ``backend`` (``<backend>.<option>``)."""
     from srrc_ros.drives.base import backend_class
     return {f'{backend}.{option}': Param(f'{backend}.{option}', default, description)
             for option, (default, description) in backend_class(backend).OPTIONS.items()}
 
 
-def backend_names():
+def backend_names() -> tuple:
     """The drive backends the drive node can run."""
     from srrc_ros.drives.base import BACKENDS
     return tuple(BACKENDS)
@@ -216,25 +216,25 @@ def backend_names():
 _SCHEMAS = {}
 
 
-def suite_schema():
+def suite_schema() -> dict:
     """``{node: {name: Param}}`` of the whole suite (cached; backend options not included)."""
     if not _SCHEMAS:
         _SCHEMAS.update({node: node_schema(node) for node in SUITE_NODES})
     return _SCHEMAS
 
 
-def section_node(key):
+def section_node(key) -> str | None:
     """The node a parameter-file section names (``/**/drive`` -> drive), None for wildcards."""
     last = str(key).rstrip('/').rsplit('/', 1)[-1]
     return None if (not last or '*' in last) else last
 
 
-def rclpy_own(name):
+def rclpy_own(name) -> bool:
     """True for a parameter rclpy declares on every node."""
     return name in RCLPY_PARAMS or name.startswith(RCLPY_PREFIXES)
 
 
-def check_parameter_files(paths, namespace='/rig'):
+def check_parameter_files(paths, namespace='/rig') -> dict:
     """
     Read and check the parameter files ``paths`` (later files win); return the merged sections.
 
@@ -285,7 +285,7 @@ def check_parameter_files(paths, namespace='/rig'):
     return sections
 
 
-def find_origin(origin, sections, node, namespace, name):
+def find_origin(origin, sections, node, namespace, name) -> str:
     """``file: section`` that sets ``name`` for ``node`` (the most specific, the last file)."""
     found = None
     for key in sections:
@@ -296,7 +296,7 @@ def find_origin(origin, sections, node, namespace, name):
     return found or 'parameter files'
 
 
-def float_overrides(sections, node, namespace='/rig'):
+def float_overrides(sections, node, namespace='/rig') -> dict:
     """
     ``{name: float}`` for the parameters of ``node`` declared as float but given as integers.
 
@@ -313,7 +313,7 @@ def float_overrides(sections, node, namespace='/rig'):
             and isinstance(value, int) and not isinstance(value, bool)}
 
 
-def ros_arguments(argv):
+def ros_arguments(argv) -> tuple:
     """``(parameter files, namespace)`` from the ``--ros-args`` parts of a command line."""
     files, namespace = [], '/'
     inside = False
@@ -336,7 +336,7 @@ def ros_arguments(argv):
     return files, namespace
 
 
-def startup_overrides(node, argv):
+def startup_overrides(node, argv) -> dict:
     """
     Check the parameter files of a node's command line; return its ``parameter_overrides``.
 
@@ -383,7 +383,7 @@ class ParameterGate:
     in ``pending`` until the node takes it at the start of its next sample.
     """
 
-    def __init__(self, node, build):
+    def __init__(self, node, build) -> None:
         from rcl_interfaces.msg import SetParametersResult
 
         self.result = SetParametersResult

@@ -58,7 +58,7 @@ MEASUREMENTS = {'theta_M': (MOTOR, 'position'), 'theta_L': (LOAD, 'position'),
 class SpeedControllerNode(Node, SrrcNode):
     """The speed controller as an rclpy node (see module docstring)."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs) -> None:
         super().__init__('speed_controller', **kwargs)
         self.init_run_state()
         declare(self, RIG_PARAMS + TUNABLE + DIAGNOSTIC_PARAMS)

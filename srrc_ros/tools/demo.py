@@ -75,7 +75,7 @@ class Run:
     kind: str = 'step'  # 'step' or 'fr_ref' / 'fr_load' (M-sequence frequency responses)
 
 
-def plan_runs(quick):
+def plan_runs(quick) -> list:
     """The runs of the demo; ``quick`` shortens them (for the test suite)."""
     runs = []
     delay = {'delay_samples': DELAY_SAMPLES}
@@ -100,7 +100,7 @@ def plan_runs(quick):
     return runs
 
 
-def write_params(run, directory):
+def write_params(run, directory) -> Path:
     """Write the run's parameter file (the config file with the run's edits)."""
     document = read_parameters(config_path(run.source))
     sections = {'duration': '/**/drive', 'delay_samples': '/**/drive',
@@ -178,13 +178,13 @@ def record_runs(runs, out, bags, jobs) -> dict:
     return params
 
 
-def msequence_period(experiment, kind):
+def msequence_period(experiment, kind) -> int:
     """Samples per period of the run's M-sequence (reference or load torque)."""
     profile = experiment.reference if kind == 'fr_ref' else experiment.disturbance
     return int(round((2 ** profile.bits - 1) * profile.bit_period / experiment.rig.T_s))
 
 
-def measured_response(run_arrays, kind, experiment):
+def measured_response(run_arrays, kind, experiment) -> tuple:
     """
     Frequency response from an M-sequence run: (omega [rad/s], |H|, coherence).
 
@@ -203,7 +203,7 @@ def measured_response(run_arrays, kind, experiment):
     return 2 * math.pi * f[1:], np.abs(H[1:]), coherence[1:]
 
 
-def monte_carlo(experiment, variants, spread=0.2, seed=1):
+def monte_carlo(experiment, variants, spread=0.2, seed=1) -> tuple:
     """Batched core simulation of ``variants`` plants within +/-spread; metrics per variant."""
     rigs, factors = monte_carlo_rigs(experiment.true_rig, variants, spread, seed)
     result = simulate(experiment, plant_rigs=rigs)
@@ -214,7 +214,7 @@ def monte_carlo(experiment, variants, spread=0.2, seed=1):
     return rows, factors
 
 
-def plot_time_responses(results, names, path, title):
+def plot_time_responses(results, names, path, title) -> None:
     """Fig. 7/9 style: omega_L, omega_M, T_M over time, one column per run."""
     plt = plots.pyplot()
     fig, axes = plt.subplots(3, len(names), figsize=(4.2 * len(names), 7.5), sharex='col',
@@ -238,7 +238,7 @@ def plot_time_responses(results, names, path, title):
     plots.save(fig, path)
 
 
-def plot_frequency_responses(responses, path):
+def plot_frequency_responses(responses, path) -> None:
     """Measured |omega_L/omega_ref| and |omega_L/T_L| (points) against the sampled model."""
     plt = plots.pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
@@ -256,7 +256,7 @@ def plot_frequency_responses(responses, path):
     plots.save(fig, path)
 
 
-def plot_monte_carlo(studies, path):
+def plot_monte_carlo(studies, path) -> None:
     """Distributions of the Monte Carlo metrics per controller (box plots)."""
     plt = plots.pyplot()
     keys = ('overshoot_pct', 'settling_time_s', 'residual_omega_L', 'dip', 'T_M_hf_rms')
@@ -270,7 +270,7 @@ def plot_monte_carlo(studies, path):
     plots.save(fig, path)
 
 
-def peak(data, low, high):
+def peak(data, low, high) -> tuple:
     """Largest measured magnitude (coherence > 0.5) and its frequency within [low, high] rad/s."""
     mask = (data['omega'] >= low) & (data['omega'] <= high) & (data['coherence'] > 0.5)
     if not np.any(mask):
@@ -279,13 +279,13 @@ def peak(data, low, high):
     return float(data['measured'][index]), float(data['omega'][index])
 
 
-def model_grid(experiment):
+def model_grid(experiment) -> np.ndarray:
     """Frequencies [rad/s] for the sampled model: omega_a/20 up to 95 % of Nyquist."""
     omega_a = experiment.control.design(experiment.rig).omega_a
     return np.geomspace(omega_a / 20.0, 0.95 * math.pi / experiment.rig.T_s, 4000)
 
 
-def model_load_response(experiment, delay_samples, omega):
+def model_load_response(experiment, delay_samples, omega) -> np.ndarray:
     """|omega_L/T_L| [rad/s per N m] of the sampled loop with ``delay_samples`` of delay."""
     design = experiment.control.design(experiment.rig)
     response = sampled_loop_response(omega, experiment.true_rig, experiment.rig, design,
@@ -293,20 +293,20 @@ def model_load_response(experiment, delay_samples, omega):
     return np.abs(response['omega_L/T_L'])
 
 
-def model_peak(omega, magnitude, low, high):
+def model_peak(omega, magnitude, low, high) -> tuple:
     """Largest ``magnitude`` and its frequency [rad/s] within [low, high] rad/s."""
     mask = (omega >= low) & (omega <= high)
     index = np.argmax(np.where(mask, magnitude, -np.inf))
     return float(magnitude[index]), float(omega[index])
 
 
-def error_corners(levels=ERROR_LEVELS):
+def error_corners(levels=ERROR_LEVELS) -> np.ndarray:
     """Every sign corner of the errors in J_M0, J_L, K_s at each level: (8 len(levels), 3)."""
     return np.array([[1.0 + level * sign for sign in signs] for level in levels
                      for signs in itertools.product((-1.0, 1.0), repeat=len(ERROR_KEYS))])
 
 
-def error_monte_carlo(n, low=ERROR_LEVELS[0], high=ERROR_LEVELS[-1], seed=7):
+def error_monte_carlo(n, low=ERROR_LEVELS[0], high=ERROR_LEVELS[-1], seed=7) -> np.ndarray:
     """``n`` plants whose J_M0, J_L, K_s errors have a random sign and a size in [low, high]."""
     rng = np.random.default_rng(seed)
     size = rng.uniform(low, high, (n, len(ERROR_KEYS)))
@@ -320,7 +320,7 @@ FIG7_LIMITS = {'steady_state_error': 0.02, 'residual_omega_L': 0.05,
 FIG7_MC_PASS = 0.95
 
 
-def shortfall(values):
+def shortfall(values) -> float:
     """Largest metric/limit ratio of a Fig. 7 run (< 1: it works; inf: no recovery)."""
     if not math.isfinite(values.get('recovery_time_s', math.nan)):
         return math.inf
@@ -328,12 +328,12 @@ def shortfall(values):
     return max(r if math.isfinite(r) else math.inf for r in ratios)
 
 
-def works(values):
+def works(values) -> bool:
     """Whether a Fig. 7 run meets every limit of FIG7_LIMITS and recovers."""
     return shortfall(values) < 1.0
 
 
-def plant_study(experiment, factors):
+def plant_study(experiment, factors) -> list:
     """Step metrics of ``experiment`` on the plants ``nominal x factors`` (batched core)."""
     rigs = [experiment.rig.scaled(**dict(zip(ERROR_KEYS, map(float, row)))) for row in factors]
     result = simulate(experiment, plant_rigs=rigs)
@@ -344,12 +344,12 @@ def plant_study(experiment, factors):
     return rows
 
 
-def describe_plant(row):
+def describe_plant(row) -> str:
     """Plant factors as 'J_M0 x1.1, J_L x0.85, K_s x1.2'."""
     return ', '.join(f'{key} x{value:.3g}' for key, value in zip(ERROR_KEYS, row))
 
 
-def fig7_robustness(experiment, variants, seed=7):
+def fig7_robustness(experiment, variants, seed=7) -> dict:
     """
     Fig. 7 over the sign corners of 10 % and 20 % errors and ``variants`` random 10-20 % plants.
 
@@ -377,7 +377,7 @@ def fig7_robustness(experiment, variants, seed=7):
     }
 
 
-def sensitivity(experiment, factors):
+def sensitivity(experiment, factors) -> dict:
     """Residual vibration after the load step on one plant, each non-ideality removed in turn."""
     plant = dict(zip(ERROR_KEYS, map(float, factors)))
     base = replace(experiment, plant_error=plant)
@@ -405,18 +405,18 @@ class Claim:
     reproduced: bool
     note: str = ''
 
-    def to_dict(self):
+    def to_dict(self) -> dict:
         """JSON-able form."""
         return {'claim': self.claim, 'numbers': self.numbers, 'criterion': self.criterion,
                 'reproduced': bool(self.reproduced), 'note': self.note}
 
 
-def decibels(ratio):
+def decibels(ratio) -> str:
     """A magnitude ratio as text in whole dB (√2 -> '3 dB')."""
     return f'{20 * math.log10(ratio):.0f} dB'
 
 
-def judge(results, responses, models, fig7, omega_a):
+def judge(results, responses, models, fig7, omega_a) -> list:
     """The paper's qualitative claims, each with the numbers that decide it (see Claim)."""
     m = {key: results[f'table1_{key}']['metrics'] for key in TABLE1}
     claims = []
@@ -518,7 +518,7 @@ COLUMNS = [('overshoot_pct', 'overshoot [%]'), ('rise_time_s', 'rise [s]'),
 DISTRIBUTION_COLUMNS = [c for c in COLUMNS if c[0] != 'saturated_s']  # Monte Carlo medians
 
 
-def robustness_table(fig7):
+def robustness_table(fig7) -> str:
     """Fig. 7 over the plant errors: what works, and the worst plant per R0."""
     header = (['R0'] + [f'corners at {v:.0%}' for v in ERROR_LEVELS]
               + ['Monte Carlo 10-20 %', 'worst plant', 'its ss error', 'its residual ω_L',
@@ -537,7 +537,7 @@ def robustness_table(fig7):
     return report.table(header, rows)
 
 
-def delay_table(models, responses, omega_a):
+def delay_table(models, responses, omega_a) -> str:
     """Highest |ω_L/T_L| between 1.2 ω_a and 4 ω_a: measured, and the model with/without delay."""
     low, high = 1.2 * omega_a, 4.0 * omega_a
     rows = []
@@ -550,7 +550,7 @@ def delay_table(models, responses, omega_a):
                          'model, one-sample delay', 'model, no delay'], rows)
 
 
-def plot_delay(models, responses, path):
+def plot_delay(models, responses, path) -> None:
     """|ω_L/T_L|: measured (dots) and the sampled model with (lines) and without (dashed) delay."""
     plt = plots.pyplot()
     fig, ax = plt.subplots(figsize=(8, 5))
@@ -572,7 +572,7 @@ def plot_delay(models, responses, path):
 
 
 def write_report(out, results, responses, studies, variants, claims, designs, fig7,
-                 fig7_variants, models, omega_a, comparison=None):
+                 fig7_variants, models, omega_a, comparison=None) -> None:
     """Write report.md beside the figures."""
     table1 = {results[f'table1_{k}']['label']: results[f'table1_{k}']['metrics']
               for k in TABLE1}
@@ -667,7 +667,7 @@ Units: speeds rad/s, torques N m, times s (Fig. 7: normalized units).
     (out / 'report.md').write_text(text)
 
 
-def json_default(value):
+def json_default(value) -> object:
     """metrics.json: arrays as lists, non-finite floats as null."""
     if isinstance(value, np.ndarray):
         return value.tolist()
@@ -676,7 +676,7 @@ def json_default(value):
     return str(value)
 
 
-def finite_or_none(value):
+def finite_or_none(value) -> object:
     """Replace non-finite floats by None, recursively."""
     if isinstance(value, dict):
         return {k: finite_or_none(v) for k, v in value.items()}
@@ -689,7 +689,7 @@ def finite_or_none(value):
     return value
 
 
-def main(argv=None):
+def main(argv=None) -> int:
     """Console script entry point."""
     parser = argparse.ArgumentParser(prog='srrc-demo', description=__doc__.split('\n\n')[0])
     parser.add_argument('--out', type=Path, default=Path('report'), help='report directory')

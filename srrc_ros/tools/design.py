@@ -56,20 +56,20 @@ TABLE_ROWS = (
 )
 
 
-def design_summary(design):
+def design_summary(design) -> dict:
     """Return the JSON object of a Design: SI units, keys as in ``srrc-design --json``."""
     summary = {JSON_KEYS.get(k, k): v for k, v in design.to_dict().items()}
     summary['omega_q_over_omega_a'] = design.omega_q / design.omega_a
     return summary
 
 
-def json_safe(summary):
+def json_safe(summary) -> dict:
     """Replace non-finite numbers (the eq. 14 peak is inf at K = 1) by None for strict JSON."""
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
             for k, v in summary.items()}
 
 
-def format_table(summary, path):
+def format_table(summary, path) -> str:
     """Return the readable text table of a design summary."""
     lines = [f'slow resonance ratio control design for {path}']
     width = max(len(label) for label, _, _ in TABLE_ROWS)
@@ -78,7 +78,7 @@ def format_table(summary, path):
     return '\n'.join(lines)
 
 
-def main(argv=None):
+def main(argv=None) -> int:
     """Entry point of ``srrc-design``; returns the exit status."""
     parser = argparse.ArgumentParser(
         prog='srrc-design',

@@ -171,7 +171,7 @@ def plot_identification(result: Identification, path) -> str:
     return save(fig, path)
 
 
-def parse_args(argv):
+def parse_args(argv) -> argparse.Namespace:
     """Command-line interface."""
     parser = argparse.ArgumentParser(prog='srrc-identify', description=__doc__.split('\n')[0])
     parser.add_argument('bag', help='bag directory or .mcap file of an identification run')

@@ -55,7 +55,7 @@ FOXGLOVE = suite.FOXGLOVE_BRIDGE  # the bridge node (srrc_ros.nodes.foxglove_bri
 OWN_SCHEDULING = (suite.RECORDER, FOXGLOVE)  # never under SCHED_FIFO, never in --single-process
 
 
-def parse_args(argv=None):
+def parse_args(argv=None) -> argparse.Namespace:
     """Command-line interface."""
     parser = argparse.ArgumentParser(prog='srrc-rig', description=__doc__.split('\n\n')[0])
     parser.add_argument('--params', required=True, type=Path, action='append',
@@ -97,7 +97,7 @@ def parse_args(argv=None):
     return parser.parse_args(argv)
 
 
-def positive(text):
+def positive(text) -> float:
     """A number of seconds > 0 (an argparse type)."""
     try:
         value = float(text)
@@ -111,7 +111,7 @@ def positive(text):
 class Plan:
     """Which nodes run with which ROS arguments."""
 
-    def __init__(self, args, sections):
+    def __init__(self, args, sections) -> None:
         self.args = args
         self.sections = sections
         self.namespace = '/' + args.namespace.strip('/')
@@ -147,7 +147,7 @@ class Plan:
         self.rt_priority = args.rt_priority if self.mode == 'realtime' else 0
         self.overrides_file = None
 
-    def overrides(self, node):
+    def overrides(self, node) -> dict:
         """Parameters this run sets on ``node`` over the files' values."""
         overrides = dict(self.drive_overrides) if node == suite.DRIVE else {}
         if node == suite.RECORDER:
@@ -159,7 +159,7 @@ class Plan:
             overrides['use_sim_time'] = True
         return overrides
 
-    def published_topics(self):
+    def published_topics(self) -> list:
         """The controller topics this run publishes: the recorder waits until all match."""
         speed = node_parameters(self.sections, suite.SPEED_CONTROLLER, self.namespace)
         # speed_reference, its one optional topic, is published with the built-in profile.
@@ -171,7 +171,7 @@ class Plan:
                       for t in topics]
         return topics
 
-    def write_overrides(self):
+    def write_overrides(self) -> str:
         """
         Write the run's overrides as one more parameter file, unnamed; return its path.
 
@@ -188,21 +188,21 @@ class Plan:
         return self.overrides_path
 
     @property
-    def overrides_path(self):
+    def overrides_path(self) -> str:
         """``/dev/fd/N`` of the overrides file (valid in this process and its children)."""
         return f'/dev/fd/{self.overrides_file.fileno()}'
 
-    def close(self):
+    def close(self) -> None:
         """Release the overrides file."""
         if self.overrides_file is not None:
             self.overrides_file.close()
             self.overrides_file = None
 
-    def params_args(self):
+    def params_args(self) -> list:
         """``--params-file`` arguments of the user's files, in order."""
         return [a for path in self.args.params for a in ('--params-file', str(path.resolve()))]
 
-    def node_args(self, node):
+    def node_args(self, node) -> list:
         """
         Command-line options of ``node`` before its ROS arguments (the bridge's port and host).
 
@@ -213,7 +213,7 @@ class Plan:
             return ['--port', str(self.args.foxglove), '--host', self.args.foxglove_host]
         return []
 
-    def ros_args(self, node):
+    def ros_args(self, node) -> list:
         """The ``--ros-args`` of one node."""
         args = ['--ros-args', '-r', f'__ns:={self.namespace}', *self.params_args(),
                 '--params-file', self.overrides_path]
@@ -225,16 +225,16 @@ class Plan:
 class Stop:
     """SIGINT / SIGTERM to srrc-rig: remembered here, acted on by the supervising loop."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.signum = None
         self.callbacks = []
 
-    def install(self):
+    def install(self) -> None:
         """Take over SIGINT and SIGTERM."""
         for signum in EXIT_SIGNALS:
             signal.signal(signum, self.handle)
 
-    def handle(self, signum, frame=None):
+    def handle(self, signum, frame=None) -> None:
         """Signal handler: note the first signal, tell the callbacks."""
         if self.signum is None:
             self.signum = signum
@@ -242,7 +242,7 @@ class Stop:
             callback()
 
     @property
-    def code(self):
+    def code(self) -> int:
         """Exit status for the signal received."""
         return EXIT_SIGNALS[self.signum]
 
@@ -252,7 +252,7 @@ MARKS = {'active': ': active: ', 'waiting': 'waiting for', 'progress': 'progress
          'finished': 'run finished'}
 
 
-def relay(name, stream, quiet, lines, seen):
+def relay(name, stream, quiet, lines, seen) -> None:
     """Print a child's output lines with its name in front; keep the last ones and marks."""
     for raw in iter(stream.readline, b''):
         line = raw.decode(errors='replace').rstrip()
@@ -265,7 +265,7 @@ def relay(name, stream, quiet, lines, seen):
             print(f'[{name}] {line}', flush=True)
 
 
-def die_with_parent():
+def die_with_parent() -> None:
     """
     ``preexec_fn`` of a node: SIGTERM when srrc-rig dies, even by SIGKILL.
 
@@ -283,7 +283,7 @@ LIBC = ctypes.CDLL(None, use_errno=True)
 class Child:
     """One node process: its Popen, output tail, start time and when it joined the graph."""
 
-    def __init__(self, name, process):
+    def __init__(self, name, process) -> None:
         self.name = name
         self.process = process
         self.lines = []
@@ -292,16 +292,16 @@ class Child:
         self.joined = None
 
     @property
-    def returncode(self):
+    def returncode(self) -> int | None:
         """Exit status (None while running)."""
         return self.process.poll()
 
-    def last(self, text):
+    def last(self, text) -> str | None:
         """The last output line containing ``text`` (None if there is none)."""
         return next((line for line in reversed(self.lines) if text in line), None)
 
 
-def start_processes(plan, nodes, children):
+def start_processes(plan, nodes, children) -> None:
     """Start each of ``nodes`` as its own process group (output relayed, last lines kept)."""
     env = confine_dds()
     env['PYTHONUNBUFFERED'] = '1'
@@ -320,12 +320,12 @@ def start_processes(plan, nodes, children):
                                              child.lines, child.seen), daemon=True).start()
 
 
-def fifo(priority, pid=0):
+def fifo(priority, pid=0) -> None:
     """Put a process under SCHED_FIFO at ``priority`` (threads it creates later inherit it)."""
     os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(priority))
 
 
-def fifo_allowed(priority):
+def fifo_allowed(priority) -> bool:
     """True when this process may use SCHED_FIFO at ``priority`` (tried, then undone)."""
     try:
         fifo(priority)
@@ -335,7 +335,7 @@ def fifo_allowed(priority):
     return True
 
 
-def check_rt_priority(plan):
+def check_rt_priority(plan) -> None:
     """Turn ``--rt-priority`` off, saying why, when this machine does not allow it."""
     if plan.rt_priority and not fifo_allowed(plan.rt_priority):
         print(f'srrc-rig: SCHED_FIFO priority {plan.rt_priority} is not allowed here (needs '
@@ -348,7 +348,7 @@ def check_rt_priority(plan):
 class Graph:
     """A participant of srrc-rig's own (a hidden node) to see which nodes run where."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         import rclpy
         from rclpy.signals import SignalHandlerOptions
         self.rclpy = rclpy
@@ -360,12 +360,12 @@ class Graph:
                                       enable_rosout=False)
         self.created = time.monotonic()
 
-    def nodes_in(self, namespace):
+    def nodes_in(self, namespace) -> set:
         """Names of the nodes running in ``namespace`` (graph cache; no spinning needed)."""
         return {name for name, ns in self.node.get_node_names_and_namespaces()
                 if ns == namespace}
 
-    def running_suite(self, namespace, settle=GRAPH_SETTLE_S):
+    def running_suite(self, namespace, settle=GRAPH_SETTLE_S) -> list:
         """
         The suite's nodes already in ``namespace``, after ``settle`` s of discovery.
 
@@ -374,13 +374,13 @@ class Graph:
         time.sleep(max(0.0, self.created + settle - time.monotonic()))
         return sorted(self.nodes_in(namespace) & (set(suite.SUITE_NODES) - {FOXGLOVE}))
 
-    def close(self):
+    def close(self) -> None:
         """Leave the graph."""
         self.node.destroy_node()
         self.rclpy.try_shutdown(context=self.context)
 
 
-def refuse_busy_namespace(graph, namespace):
+def refuse_busy_namespace(graph, namespace) -> None:
     """ConfigError naming the suite's nodes already running in ``namespace``."""
     running = graph.running_suite(namespace)
     if running:
@@ -390,7 +390,7 @@ def refuse_busy_namespace(graph, namespace):
 
 # --- supervision ---------------------------------------------------------------------------
 
-def run_processes(plan, graph, stop, timeouts):
+def run_processes(plan, graph, stop, timeouts) -> int:
     """Start every node as its own process; supervise; return the exit status of the run."""
     children = {}
     try:
@@ -410,7 +410,7 @@ def run_processes(plan, graph, stop, timeouts):
     return 1 if report_failures(children, failed, plan) else 0
 
 
-def supervise(children, graph, namespace, stop, timeouts):
+def supervise(children, graph, namespace, stop, timeouts) -> tuple:
     """
     Wait for the drive to finish; return ``(failed nodes, reason or None)``.
 
@@ -444,7 +444,7 @@ def supervise(children, graph, namespace, stop, timeouts):
     return set(), None
 
 
-def drive_running(drive, now):
+def drive_running(drive, now) -> bool:
     """
     True once the drive's run has begun, read from its log lines.
 
@@ -459,7 +459,7 @@ def drive_running(drive, now):
             and now - seen.get('waiting', -quiet) > quiet)
 
 
-def drive_waiting(drive):
+def drive_waiting(drive) -> str:
     """What the drive was waiting for: its last `waiting for` line, else its last error."""
     for text in ('waiting for', 'failed', 'ERROR'):
         line = drive.last(text)
@@ -468,7 +468,7 @@ def drive_waiting(drive):
     return 'no `waiting for` line; last line: ' + (drive.lines[-1] if drive.lines else '(none)')
 
 
-def end(children, signum, grace):
+def end(children, signum, grace) -> None:
     """
     Stop every running child: ``signum`` to its process group, SIGKILL after ``grace`` s.
 
@@ -490,7 +490,7 @@ def end(children, signum, grace):
         child.process.wait()
 
 
-def signal_group(process, signum):
+def signal_group(process, signum) -> None:
     """Send ``signum`` to the process group of ``process`` (gone already: nothing)."""
     try:
         os.killpg(process.pid, signum)
@@ -498,7 +498,7 @@ def signal_group(process, signum):
         pass
 
 
-def report_failures(children, failed, plan):
+def report_failures(children, failed, plan) -> set:
     """Name every child that failed (or is in ``failed``) with its last lines; return them."""
     failed = set(failed) | {node for node, child in children.items()
                             if child.returncode not in (0, -signal.SIGINT, -signal.SIGTERM,
@@ -515,7 +515,7 @@ def report_failures(children, failed, plan):
 
 # --- the bag ---------------------------------------------------------------------------------
 
-def check_bag(bag, num_samples):
+def check_bag(bag, num_samples) -> None:
     """
     ConfigError (one line) when ``bag`` cannot take this run's recording.
 
@@ -547,7 +547,7 @@ def check_bag(bag, num_samples):
 
 # --- single process --------------------------------------------------------------------------
 
-def run_single_process(plan, stop, timeouts):
+def run_single_process(plan, stop, timeouts) -> int:
     """
     The control nodes in this process on one executor; return the exit status.
 
@@ -616,7 +616,7 @@ def run_single_process(plan, stop, timeouts):
     return code
 
 
-def check_foxglove(host, port):
+def check_foxglove(host, port) -> None:
     """
     ConfigError (one line) when the Foxglove bridge could not serve on ``host``:``port``.
 
@@ -647,7 +647,7 @@ def controller_type(sections, namespace) -> type:
     return controller_class(control.get('type', DEFAULT_TYPE))
 
 
-def node_classes():
+def node_classes() -> dict:
     """The node classes by executable name (imported here: they need rclpy)."""
     from srrc_ros.nodes.disturbance_injector import DisturbanceInjectorNode
     from srrc_ros.nodes.disturbance_observer import DisturbanceObserverNode
@@ -658,7 +658,7 @@ def node_classes():
             suite.DISTURBANCE_INJECTOR: DisturbanceInjectorNode}
 
 
-def validate(args, namespace):
+def validate(args, namespace) -> tuple:
     """Check the files, the command line's overrides and the bag; return (sections, Experiment)."""
     from srrc_ros.nodes.parameters import check_parameter_files
     sections = check_parameter_files(args.params, namespace)
@@ -674,7 +674,7 @@ def validate(args, namespace):
     return sections, experiment
 
 
-def main(argv=None):
+def main(argv=None) -> int:
     """Console script entry point."""
     args = parse_args(argv)
     stop = Stop()

@@ -67,7 +67,7 @@ class TuneError(RuntimeError):
     """A failed step of the workflow; the message is the one line printed."""
 
 
-def parse_args(argv):
+def parse_args(argv) -> argparse.Namespace:
     """Command-line interface."""
     parser = argparse.ArgumentParser(prog='srrc-tune', description=__doc__.split('\n')[0])
     parser.add_argument('--params', required=True, type=Path, action='append',

@@ -70,7 +70,7 @@ class Controller:
     SECTION = None
     PARAMS = ()
 
-    def __init__(self, rig, settings, design=None):
+    def __init__(self, rig, settings, design=None) -> None:
         self.rig = rig
         self.settings = settings
         self.design = self.resolve(rig, settings) if design is None else design

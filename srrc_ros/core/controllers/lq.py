@@ -173,7 +173,7 @@ class LqController(Controller):
              'sigma_T/sigma_omega = J_M0 observer_ratio omega_c)', 1e-3, 1e3),
     )
 
-    def __init__(self, rig, settings, design=None):
+    def __init__(self, rig, settings, design=None) -> None:
         super().__init__(rig, settings, design)
         self.threshold = rig.T_M_max * (1.0 - APPLIED_TORQUE_TOLERANCE)
         self.reset()

@@ -100,7 +100,7 @@ class PidController(Controller):
         Spec('T_f', 'auto', 'derivative filter time constant [s]; auto = 2 T_s', auto=True),
     )
 
-    def __init__(self, rig, settings, design=None):
+    def __init__(self, rig, settings, design=None) -> None:
         super().__init__(rig, settings, design)
         self.threshold = rig.T_M_max * (1.0 - APPLIED_TORQUE_TOLERANCE)
         self.reset()

@@ -52,7 +52,7 @@ class ResonanceRatioController(Controller):
              choices=FEEDBACK_SIGNALS),
     )
 
-    def __init__(self, rig, settings, design=None):
+    def __init__(self, rig, settings, design=None) -> None:
         super().__init__(rig, settings, design)
         self.feedback = settings.feedback
         d = self.design
