@@ -19,7 +19,13 @@ Two ways to drive it:
   had not arrived by the next tick (the drive's deadline miss).
 
 Run as ``python -m srrc_ros.bench.echo --role relay1|relay2|source`` (one process per role)
-or ``--role all`` (three nodes in one process on one executor). Executor:
+or ``--role all`` (three nodes in one process on one executor).
+
+The like-for-like floor (``--recorded``): ``--role sink`` is a recorder-like reader in a
+process of its own (as the suite's recorder always is, docs/architecture.md §6): it takes
+every hop's topic as CDR bytes with the recorder's QoS (reliable, keep last 1000), so each
+publisher delivers to one more reader as the suite's do; the source then waits for two
+readers of its samples before it starts, and the sink prints what it received on SIGINT. Executor:
 ``srrc_ros.nodes.common.make_executor`` (EventsExecutor unless SRRC_EXECUTOR=single).
 """
 
@@ -38,10 +44,32 @@ SAMPLE = JointStateLayout(('motor', 'load'), FIELDS)
 ANSWER = JointStateLayout(('motor',), ('effort',))
 
 
+RECORDER_DEPTH = 1000  # the recorder's default queue depth (srrc_ros/nodes/recorder.py)
+
+
 def qos():
     """The control QoS of the node suite (reliable, keep last 10)."""
     from srrc_ros.nodes.common import CONTROL_QOS
     return CONTROL_QOS
+
+
+class Sink(Node):
+    """A recorder-like reader: every echo topic as bytes, the recorder's QoS; counts them."""
+
+    def __init__(self):
+        super().__init__('echo_sink')
+        from srrc_ros import graph
+        recorder_qos = graph.Qos(depth=RECORDER_DEPTH).profile()
+        self.received = {topic: 0 for topic in TOPICS}
+        for topic in TOPICS:
+            self.create_subscription(JointState, topic, self.counter(topic), recorder_qos,
+                                     raw=True)
+
+    def counter(self, topic):
+        """The callback counting the messages of ``topic``."""
+        def on_bytes(_):
+            self.received[topic] += 1
+        return on_bytes
 
 
 class Wire:
@@ -96,8 +124,9 @@ class Relay(Node):
 class Source(Node):
     """Publish samples, time the answers (lockstep, or on a timer at ``rate``)."""
 
-    def __init__(self, samples, warmup, wire, rate=None, seconds=0.0):
+    def __init__(self, samples, warmup, wire, rate=None, seconds=0.0, readers=1):
         super().__init__('echo_source')
+        self.readers = readers  # subscriptions of the samples to wait for (2 with a sink)
         from rclpy.task import Future
         self.samples, self.warmup = samples, max(1, warmup)
         self.rate, self.seconds = rate, seconds
@@ -124,7 +153,7 @@ class Source(Node):
                 self.resent += 1
                 self.publish_sample()
             return
-        matched = (self.publisher.get_subscription_count() >= 1
+        matched = (self.publisher.get_subscription_count() >= self.readers
                    and self.count_publishers(self.resolve_topic_name(TOPICS[-1])) >= 1)
         if not matched:
             return
@@ -135,6 +164,7 @@ class Source(Node):
             if self.rate:
                 self.timer.cancel()
                 self.started = time.perf_counter()
+                self.cpu_started = time.process_time()
                 self.timer = self.create_timer(1.0 / self.rate, self.tick)
             else:
                 self.publish_sample()
@@ -166,7 +196,8 @@ class Source(Node):
         return {'samples': self.k, 'answered_in_time': self.answered,
                 'miss_ratio': 1.0 - self.answered / self.k if self.k else float('nan'),
                 'latency_p50_s': percentile(0.5), 'latency_p99_s': percentile(0.99),
-                'latency_max_s': latencies[-1] if n else float('nan')}
+                'latency_max_s': latencies[-1] if n else float('nan'),
+                'readers': self.readers, 'cpu_s': time.process_time() - self.cpu_started}
 
     def on_answer(self, msg):
         """An answer: time it (timed mode), or send the next sample / finish (lockstep)."""
@@ -201,20 +232,26 @@ def make_nodes(args):
     if args.role in ('relay2', 'all'):
         nodes.append(Relay('echo_relay2', TOPICS[1], TOPICS[2], args.wire, ANSWER))
     if args.role in ('source', 'all'):
-        nodes.append(Source(args.samples, args.warmup, args.wire, args.rate, args.seconds))
+        nodes.append(Source(args.samples, args.warmup, args.wire, args.rate, args.seconds,
+                            2 if args.recorded else 1))
+    if args.role == 'sink':
+        nodes.append(Sink())
     return nodes
 
 
 def main(argv=None):
     """Run one role of the echo; the source prints its JSON result."""
     parser = argparse.ArgumentParser(prog='srrc-echo', description=__doc__.split('\n\n')[0])
-    parser.add_argument('--role', required=True, choices=('source', 'relay1', 'relay2', 'all'))
+    parser.add_argument('--role', required=True,
+                        choices=('source', 'relay1', 'relay2', 'all', 'sink'))
     parser.add_argument('--samples', type=int, default=5000)
     parser.add_argument('--warmup', type=int, default=200)
     parser.add_argument('--wire', choices=('typed', 'raw'), default='typed')
     parser.add_argument('--rate', type=float, help='timed mode: samples per second')
     parser.add_argument('--seconds', type=float, default=10.0, help='timed mode: length [s]')
     parser.add_argument('--timeout', type=float, default=120.0)
+    parser.add_argument('--recorded', action='store_true',
+                        help='the source waits for a sink (--role sink) reading its samples')
     args = parser.parse_args(argv)
     from srrc_ros import confine_this_process
     confine_this_process()
@@ -235,7 +272,11 @@ def main(argv=None):
             from rclpy.task import Future
 
             from srrc_ros.nodes.common import spin_until_done
-            spin_until_done(executor, Future())  # bounded slices: SIGINT ends it
+            try:
+                spin_until_done(executor, Future())  # bounded slices: SIGINT ends it
+            finally:
+                if args.role == 'sink':
+                    print(json.dumps({'received': nodes[0].received}), flush=True)
         else:
             deadline = time.monotonic() + args.timeout
             while rclpy.ok() and not source.done.done() and time.monotonic() < deadline:

@@ -6,6 +6,7 @@ thresholds are the ``diagnostics.*`` parameters (srrc_ros/nodes/parameters.py).
 """
 
 import math
+import os
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -23,7 +24,10 @@ class LoopDiagnostics:
 
     ``sample(wall_ns)`` marks the arrival of a sample (period, jitter); ``latency(seconds)``
     adds a stamp-to-output latency; ``count(name)`` counts events such as 'missed' or
-    'dropped: not finite'; ``saturated(flag)`` tracks time in the torque limit.
+    'dropped: not finite'; ``saturated(flag)`` tracks time in the torque limit. Each report
+    also carries the CPU time of the whole process (all its threads: executor, DDS, timers)
+    over the window, in all (``process_cpu_s``) and per sample (``cpu_per_sample_s``), with
+    the ``pid``: nodes sharing a process report the same process (docs/architecture.md §5).
     Levels: ERROR for faults or p99 latency / miss ratio above the error thresholds, WARN
     above the warning thresholds, OK otherwise.
     """
@@ -38,6 +42,7 @@ class LoopDiagnostics:
         self.values = {}
         self.backend_values = {}  # the drive backend's latest status, merged on publish
         self.totals = {}
+        self.window_cpu_s = time.process_time()
         self.reset_window()
         node.create_timer(self.limits['period'], self.publish,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -79,6 +84,12 @@ class LoopDiagnostics:
         level, problems = OK, []
         values = {**self.backend_values, **self.values}
         values['samples'] = self.samples
+        cpu = time.process_time()
+        values['process_cpu_s'] = cpu - self.window_cpu_s
+        values['pid'] = os.getpid()
+        if self.samples:
+            values['cpu_per_sample_s'] = values['process_cpu_s'] / self.samples
+        self.window_cpu_s = cpu
         if self.periods:
             periods = sorted(self.periods)
             mean = sum(periods) / len(periods)

@@ -542,14 +542,16 @@ class DriveNode(LifecycleNode, SrrcNode):
         if skipped:
             self.diagnostics.count('skipped ticks', skipped)
         stamp = self.scheduler.stamp(index)
-        self.run_watchdog(now_wall)
-        self.supervise_motion(feedback)
+        # The sample goes out first: it starts the loop's critical path, and nothing below
+        # changes it (the watchdog and the supervisor act on the torques, not on the sample).
         if feedback.fresh:
             self.gate.published(stamp, index, now_wall)
             self.state_publisher.publish(stamp, feedback.position, feedback.velocity,
                                          feedback.effort)
         else:
             self.diagnostics.count('stale feedback')
+        self.run_watchdog(now_wall)
+        self.supervise_motion(feedback)
         newest = {joint: self.gate.newest(joint) for joint in (MOTOR, LOAD)}
         self.apply_and_report(stamp, index, self.scheduler.commands(index, newest,
                                                                     self.watchdog.armed))
@@ -572,6 +574,7 @@ class DriveNode(LifecycleNode, SrrcNode):
             self.enable_if_clear()
             self.get_logger().info('motor commands are back: watchdog released')
         elif event == 'tripped':
+            self.diagnostics.count('watchdog trips')
             silent = self.watchdog.silence_ns(now_wall) * 1e-9
             timeout = self.settings['command_timeout']
             self.make_safe('watchdog', f'no fresh {graph.MOTOR_TORQUE_COMMAND} for '

@@ -36,20 +36,20 @@ from srrc_ros.tools.common import (
 )
 from srrc_ros.tools.rig import fifo, fifo_allowed
 
-BENCHMARKS = ('lockstep', 'realtime', 'core', 'recorder', 'study', 'foxglove')
+BENCHMARKS = ('lockstep', 'realtime', 'misses', 'core', 'recorder', 'study', 'foxglove')
 SIZES = {
     'full': {'echo_samples': 10000, 'lockstep_duration': 10.0, 'rounds': 2,
              'realtime_duration': 60.0, 'realtime_echo_duration': 20.0, 'sim_duration': 10.0,
              'mc_variants': 1000, 'mc_duration': 40.0, 'recorder_rates': [500, 1000, 2000, 4000],
              'recorder_topics': 6, 'recorder_seconds': 5.0,
              'study_K': '1:4:4', 'study_ratios': '1.5:3:4', 'study_variants': 100,
-             'study_empty_tasks': 500},
+             'study_empty_tasks': 500, 'miss_seeds': 3, 'miss_prbs_seconds': 8.0},
     'smoke': {'echo_samples': 300, 'lockstep_duration': 0.3, 'rounds': 1,
               'realtime_duration': 3.0, 'realtime_echo_duration': 1.0, 'sim_duration': 0.2,
               'mc_variants': 20, 'mc_duration': 0.2, 'recorder_rates': [200],
               'recorder_topics': 2, 'recorder_seconds': 1.0,
               'study_K': '2.368', 'study_ratios': '1.7,3.0', 'study_variants': 4,
-              'study_empty_tasks': 20},
+              'study_empty_tasks': 20, 'miss_seeds': 1, 'miss_prbs_seconds': 2.0},
 }
 DRIVE_STATUS = '/rig/drive: loop'
 
@@ -175,9 +175,14 @@ class DiagnosticsListener:
 
     def take(self, name=DRIVE_STATUS):
         """Return and forget the collected windows of status ``name`` (values as numbers)."""
-        windows = [{k: number(v) for k, v in values.items()}
-                   for n, values in self.statuses if n == name]
-        self.statuses = []
+        return self.take_all().get(name, [])
+
+    def take_all(self):
+        """Return and forget every collected window: ``{status name: [values]}`` (numbers)."""
+        statuses, self.statuses = self.statuses, []
+        windows = {}
+        for name, values in statuses:
+            windows.setdefault(name, []).append({k: number(v) for k, v in values.items()})
         return windows
 
     def close(self):
@@ -204,40 +209,116 @@ def write_params(base, directory, name, **drive):
     return write_parameters(Path(directory) / f'{name}.yaml', document, sort_keys=True)
 
 
-def run_rig(params, listener, *extra, timeout=600.0):
-    """Run srrc-rig to completion; return (exit code, drive windows, wall seconds, output)."""
-    listener.take()
+def run_rig(params, listener, *extra, timeout=600.0, sample_threads=None):
+    """
+    Run srrc-rig to completion; return (exit code, windows, wall seconds, output).
+
+    ``windows`` maps every status name seen on /rig/diagnostics to its windows.
+    ``sample_threads = (after_s, window_s)``: take srrc_ros.bench.threads snapshots of the
+    rig's process tree ``after_s`` and ``after_s + window_s`` seconds after the start; the
+    difference is then ``windows['threads']`` (with ``window_s``).
+    """
+    listener.take_all()
     started = time.monotonic()
     proc = start('srrc_ros.tools.rig', '--params', params, '--quiet', *extra,
                  log=subprocess.STDOUT)
+    threads = {}
+    watcher = None
+    if sample_threads:
+        watcher = threading.Thread(target=sample_tree, args=(proc, *sample_threads, threads),
+                                   daemon=True)
+        watcher.start()
     try:
         output, _ = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         stop(proc)
         output, _ = proc.communicate()
+    if watcher is not None:
+        watcher.join(timeout=5.0)
     time.sleep(0.5)  # the last /diagnostics
-    return proc.returncode, listener.take(), time.monotonic() - started, output or ''
+    windows = listener.take_all()
+    if threads:
+        windows['threads'] = threads
+    return proc.returncode, windows, time.monotonic() - started, output or ''
+
+
+def sample_tree(proc, after_s, window_s, out):
+    """Thread CPU and wake-ups of ``proc``'s tree over a window (see run_rig) into ``out``."""
+    from srrc_ros.bench.threads import ThreadSampler
+
+    sampler = ThreadSampler(proc.pid)
+    time.sleep(after_s)
+    if proc.poll() is not None:
+        return
+    sampler.start()
+    time.sleep(window_s)
+    if proc.poll() is None:
+        out.update(window_s=window_s, processes=sampler.difference())
+
+
+CONTROL_NODES = ('drive', 'speed_controller', 'disturbance_observer', 'disturbance_injector')
+
+
+def cpu_per_sample(windows):
+    """
+    CPU seconds per sample of the control processes, from the nodes' diagnostics windows.
+
+    Each node reports its process's CPU per sample (nodes/diagnostics.py); per process the
+    median over its steady windows (all but the first and last) counts once, whichever of
+    its nodes reported it; the sum over processes is the loop's cost of one sample. Returns
+    ``(total, {pid: (node, seconds)})``; NaN without steady windows.
+    """
+    per_pid = {}
+    for name, entries in windows.items():
+        node = name.split(':')[0].rsplit('/', 1)[-1]
+        if node not in CONTROL_NODES or not isinstance(entries, list):
+            continue
+        steady = [w for w in entries[1:-1] if w.get('samples', 0) > 0
+                  and isinstance(w.get('cpu_per_sample_s'), float)]
+        if not steady:
+            continue
+        pid = int(steady[0].get('pid', 0))
+        value = statistics.median(w['cpu_per_sample_s'] for w in steady)
+        if pid not in per_pid or node == 'drive':
+            per_pid[pid] = (node, value)
+    total = sum(v for _, v in per_pid.values()) if per_pid else math.nan
+    return total, {str(pid): entry for pid, entry in per_pid.items()}
 
 
 # -- 1. lockstep vs the echo floor ---------------------------------------------------------------
 
-def run_echo(single_process, *args, timeout=300.0, rt_priority=0):
-    """Run the bare three-hop echo (three processes, or three nodes in one); its JSON result."""
+def run_echo(single_process, *args, timeout=300.0, rt_priority=0, recorded=False):
+    """
+    Run the bare three-hop echo (three processes, or three nodes in one); its JSON result.
+
+    ``recorded``: the like-for-like floor, with a recorder-like reader of every hop in a
+    process of its own (``--role sink``, normal scheduling like the recorder); the result
+    then has ``sink_received``, the messages it took per topic.
+    """
     module = 'srrc_ros.bench.echo'
-    if single_process:
-        result = json_line(start(module, '--role', 'all', *args, rt_priority=rt_priority),
-                           timeout)
-    else:
-        relays = [start(module, '--role', role, *args, rt_priority=rt_priority)
-                  for role in ('relay1', 'relay2')]
-        try:
-            result = json_line(start(module, '--role', 'source', *args,
+    extra = ['--recorded'] if recorded else []
+    sink = start(module, '--role', 'sink', *args) if recorded else None
+    try:
+        if single_process:
+            result = json_line(start(module, '--role', 'all', *args, *extra,
                                      rt_priority=rt_priority), timeout)
-        finally:
-            for relay in relays:
-                stop(relay)
+        else:
+            relays = [start(module, '--role', role, *args, rt_priority=rt_priority)
+                      for role in ('relay1', 'relay2')]
+            try:
+                result = json_line(start(module, '--role', 'source', *args, *extra,
+                                         rt_priority=rt_priority), timeout)
+            finally:
+                for relay in relays:
+                    stop(relay)
+    finally:
+        if sink is not None:
+            stop(sink)
+            counts = json_line(sink, 10.0)
     if not result or 'error' in result:
         raise RuntimeError(f'echo failed: {result}')
+    if sink is not None:
+        result['sink_received'] = (counts or {}).get('received')
     return result
 
 
@@ -272,19 +353,23 @@ def bench_lockstep(args, work, listener):
     rows = {}
     for layout, single in (('separate processes', False), ('one process', True)):
         rates = {name: [] for name in ('echo typed', 'echo raw', *LOOPS)}
+        cpus = {name: [] for name in LOOPS}
         for _ in range(sizes['rounds']):
             for wire in ('typed', 'raw'):
                 rates[f'echo {wire}'].append(run_echo(
                     single, '--samples', sizes['echo_samples'], '--wire', wire)['rate'])
             for name, extra in LOOPS.items():
-                code, _, _, output = run_rig(params, listener, *extra,
-                                             *(['--single-process'] if single else []))
+                code, windows, _, output = run_rig(params, listener, *extra,
+                                                   *(['--single-process'] if single else []))
                 if code != 0:
                     raise RuntimeError(f'lockstep rig failed ({layout}, {name}): exit {code}')
                 rates[name].append(loop_rate(output))
+                cpus[name].append(cpu_per_sample(windows)[0])
         row = {f'{name} rates': values for name, values in rates.items()}
         row.update({f'{name} rate': statistics.median(values) for name, values in rates.items()})
         for name in LOOPS:
+            finite = [c for c in cpus[name] if math.isfinite(c)]
+            row[f'{name} cpu per sample s'] = statistics.median(finite) if finite else math.nan
             for wire in ('typed', 'raw'):
                 row[f'{name} / echo {wire}'] = statistics.median(
                     g / e for g, e in zip(rates[name], rates[f'echo {wire}']))
@@ -304,9 +389,13 @@ def bench_realtime(args, work, listener):
 
     Each layout runs with normal scheduling and, where this machine allows it, with the
     control nodes under SCHED_FIFO (``srrc-rig --rt-priority``). Returns ``{'layouts':
-    {name: result}}`` with the drive's diagnostics, the bag counts and, as the reference, the
-    bare echo (CDR bytes, same scheduling) driven by a 1 kHz timer in the same layout: its
-    round-trip latency and deadline misses are the floor of the loop's.
+    {name: result}}`` with the drive's diagnostics, the bag counts, the watchdog trips, the
+    CPU per sample of the control processes (and, per process and kind of thread, CPU and
+    wake-ups per sample over the middle of the run: srrc_ros.bench.threads) and, as the
+    references, two floors driven by a 1 kHz timer in the same layout and scheduling: the
+    bare echo (CDR bytes) and the like-for-like echo with a recorder-like reader of every hop
+    (``echo_recorded``). Their round-trip latency and deadline misses are the floor of the
+    loop's; ``vs_floor`` has the ratios to both.
     """
     layouts = {'separate processes': [], 'one process': ['--single-process']}
     priorities = [0] + ([RT_PRIORITY] if fifo_allowed(RT_PRIORITY) else [])
@@ -317,12 +406,32 @@ def bench_realtime(args, work, listener):
             rt = ['--rt-priority', priority] if priority else []
             result = realtime_run(args, work, listener, name.replace(' ', '_').replace(',', ''),
                                   [*extra, *rt])
-            result['echo'] = run_echo(
-                bool(extra), '--wire', 'raw', '--rate', 1000, '--seconds',
-                args.sizes['realtime_echo_duration'], rt_priority=priority,
-                timeout=args.sizes['realtime_echo_duration'] + 120.0)
+            for key, recorded in (('echo', False), ('echo_recorded', True)):
+                result[key] = run_echo(
+                    bool(extra), '--wire', 'raw', '--rate', 1000, '--seconds',
+                    args.sizes['realtime_echo_duration'], rt_priority=priority,
+                    timeout=args.sizes['realtime_echo_duration'] + 120.0, recorded=recorded)
+            result['vs_floor'] = floor_ratios(result)
             results[name] = result
     return {'layouts': results}
+
+
+def floor_ratios(result):
+    """Misses and p99 latency of a real-time run over each floor's (same layout, same run)."""
+    ratios = {}
+    for key in ('echo', 'echo_recorded'):
+        echo = result.get(key)
+        if not echo:
+            continue
+        ratios[key] = {
+            'miss_ratio': result['miss_ratio'] / echo['miss_ratio'] if echo['miss_ratio']
+            else math.inf if result['miss_ratio'] else 1.0,
+            'latency_p99': result['latency_p99_s_median_window'] / echo['latency_p99_s'],
+        }
+    return ratios
+
+
+WATCHDOG_TRIP = re.compile(r'no fresh \S*motor_torque_command for')
 
 
 def realtime_run(args, work, listener, name, extra):
@@ -331,8 +440,12 @@ def realtime_run(args, work, listener, name, extra):
     params = write_params(args.params, work, f'realtime_{name}', mode='realtime',
                           duration=duration)
     bag = Path(work) / f'realtime_bag_{name}'
-    code, windows, _, output = run_rig(params, listener, '--mode', 'realtime', '--bag', bag,
-                                       *extra, timeout=duration + 120.0)
+    # The threads are sampled over the middle of the run (after start-up and discovery).
+    code, statuses, _, output = run_rig(params, listener, '--mode', 'realtime', '--bag', bag,
+                                        *extra, timeout=duration + 120.0,
+                                        sample_threads=(3.0 + 0.25 * duration,
+                                                        0.5 * duration))
+    windows = statuses.get(DRIVE_STATUS, [])
     full = [w for w in windows if w.get('samples', 0) > 1 and 'latency_p50_s' in w]
     steady = full[1:-1] if len(full) >= 3 else full
     missed = max([w.get('total missed', 0.0) for w in windows] or [0.0])
@@ -355,8 +468,25 @@ def realtime_run(args, work, listener, name, extra):
         'period_max_s': max([w.get('period_max_s', math.nan) for w in full] or [math.nan]),
         'windows_detail': windows,
     }
+    # Watchdog trips: the drive's count on /diagnostics, or its ERROR lines if more of those
+    # arrived (a window lost by a saturated listener).
+    result['watchdog_trips'] = max([int(w.get('total watchdog trips', 0)) for w in windows]
+                                   + [len(WATCHDOG_TRIP.findall(output))])
+    result['cpu_per_sample_s'], result['cpu_per_sample_by_process'] = cpu_per_sample(statuses)
+    result['threads'] = per_sample_threads(statuses.get('threads'))
     result['bag'] = bag_counts(bag, published)
     return result
+
+
+def per_sample_threads(threads, rate=1000.0):
+    """A thread snapshot difference (srrc_ros.bench.threads) per sample at ``rate`` [1/s]."""
+    if not threads:
+        return {}
+    samples = threads['window_s'] * rate
+    return {process: {kind: {'cpu_us': 1e6 * entry['cpu_s'] / samples,
+                             'wakeups': entry['wakeups'] / samples}
+                      for kind, entry in kinds.items()}
+            for process, kinds in threads['processes'].items()}
 
 
 def bag_counts(bag, published):
@@ -370,6 +500,33 @@ def bag_counts(bag, published):
     return {'counts': counts, 'drive_samples_published': published,
             'joint_states_lost': published - counts.get('/rig/joint_states', 0)
             if published else None}
+
+
+# -- 2b. the cost of misses, on the twin ------------------------------------------------------
+
+def bench_misses(args, realtime=None):
+    """
+    Residual vibration and the |omega_L/T_L| peak against the miss ratio (bench/misses.py).
+
+    The twin (core.simulation with per-sample applied ages) of the parameter file's run, the
+    misses drawn at each ratio; ``measured`` adds the miss ratio of each real-time layout of
+    this invocation, when it ran, with the nearest row of the table at or above it.
+    """
+    from srrc_ros.bench.misses import miss_cost, MISS_RATIOS
+    from srrc_ros.core.config import load_experiment
+
+    sizes = args.sizes
+    ratios = MISS_RATIOS if not args.smoke else (0.0, 0.01, 0.1)
+    result = miss_cost(load_experiment(args.params), ratios, sizes['miss_seeds'],
+                       sizes['miss_prbs_seconds'])
+    measured = {}
+    for layout, run in ((realtime or {}).get('layouts') or {}).items():
+        ratio = run.get('miss_ratio', math.nan)
+        above = [r for r in result['rows'] if r['miss_ratio'] >= ratio]
+        measured[layout] = {'miss_ratio': ratio,
+                            'costs_at_most': above[0] if above else result['rows'][-1]}
+    result['measured'] = measured
+    return result
 
 
 # -- 3. core simulation --------------------------------------------------------------------------
@@ -636,7 +793,11 @@ def table(results: dict) -> str:
                     f"echo, typed messages {row['echo typed rate']:,.0f}/s; echo, CDR bytes "
                     f"{row['echo raw rate']:,.0f}/s",
                     f"{row[f'{name} / echo typed']:.2f} x; {row[f'{name} / echo raw']:.2f} x",
-                    '>= 0.9 x'])
+                    '>= 0.7 x (CDR bytes)'])
+                cpu = row.get(f'{name} cpu per sample s', math.nan)
+                if math.isfinite(cpu):
+                    rows.append([f'lockstep {name}, {layout}: CPU per sample',
+                                 f'{cpu * 1e6:.0f} us', '', '', ''])
     for layout, realtime in results.get('realtime', {}).get('layouts', {}).items():
         ms = 1e3
         rows.append([f"real time 1 kHz, {layout}, {realtime['duration_s']:g} s, recorder on",
@@ -650,17 +811,57 @@ def table(results: dict) -> str:
         rows.append([f'period jitter (RMS), {layout}',
                      f"{realtime['period_jitter_s'] * ms:.3f} ms, longest period "
                      f"{realtime['period_max_s'] * ms:.2f} ms", '', '', ''])
-        echo = realtime.get('echo')
-        if echo:
-            rows.append([f'floor: bare echo at 1 kHz (CDR bytes), {layout}',
+        for key, what in (('echo', 'bare echo'),
+                          ('echo_recorded', 'echo + recorder-like reader of every hop')):
+            echo = realtime.get(key)
+            if not echo:
+                continue
+            ratio = realtime.get('vs_floor', {}).get(key)
+            rows.append([f'floor: {what} at 1 kHz (CDR bytes), {layout}',
                          f"misses {echo['miss_ratio']:.3%}; p50 {echo['latency_p50_s'] * ms:.3f} "
                          f"ms, p99 {echo['latency_p99_s'] * ms:.3f} ms, max "
-                         f"{echo['latency_max_s'] * ms:.2f} ms", '', '', ''])
+                         f"{echo['latency_max_s'] * ms:.2f} ms", 'the loop: misses, p99',
+                         f"{ratio['miss_ratio']:.2f} x, {ratio['latency_p99']:.2f} x"
+                         if ratio else '', '<= 2 x (misses or <= 0.1 %)'])
+        if 'watchdog_trips' in realtime:
+            rows.append([f'watchdog trips, {layout}', f"{realtime['watchdog_trips']}", '', '',
+                         '0'])
+        cpu = realtime.get('cpu_per_sample_s', math.nan)
+        lock = (results.get('lockstep', {}).get('layouts', {}).get(
+            layout.replace(', SCHED_FIFO', ''), {}).get('full graph cpu per sample s', math.nan))
+        if math.isfinite(cpu):
+            rows.append([f'CPU per sample of the control processes, {layout}',
+                         f'realtime {cpu * 1e6:.0f} us', f'lockstep full graph '
+                         f'{lock * 1e6:.0f} us' if math.isfinite(lock) else '',
+                         f'{cpu / lock:.2f} x' if math.isfinite(lock) else '', '<= 2 x'])
+        threads = realtime.get('threads') or {}
+        if threads:
+            parts = []
+            for process, kinds in sorted(threads.items()):
+                total = sum(k['cpu_us'] for k in kinds.values())
+                wakeups = sum(k['wakeups'] for k in kinds.values())
+                detail = ', '.join(f"{kind} {k['cpu_us']:.0f}" for kind, k in sorted(
+                    kinds.items(), key=lambda item: -item[1]['cpu_us']) if k['cpu_us'] >= 1)
+                parts.append(f'{process} {total:.0f} us, {wakeups:.1f} wake-ups ({detail})')
+            rows.append([f'CPU per sample by process and thread, {layout}', '; '.join(parts),
+                         '', '', ''])
         bag = realtime.get('bag', {})
         if 'counts' in bag:
             rows.append([f'recorder in the real-time run, {layout}',
                          f"joint_states lost: {bag['joint_states_lost']} of "
                          f"{bag['drive_samples_published']:.0f}", '', '', '0'])
+    misses = results.get('misses')
+    if misses:
+        for row in misses['rows']:
+            rows.append([f"twin with {row['miss_ratio']:.1%} misses",
+                         f"residual ω_L {row['residual_omega_L']:.4f} rad/s after the step, "
+                         f"{row['residual_after_load']:.4f} after the load step; peak "
+                         f"ω_L/T_L gain {row['peak_omega_L_T_L']:.3f} rad/(s N m) at "
+                         f"{row['peak_hz']:.1f} Hz", 'no misses',
+                         f"{row['residual_after_load_vs_no_miss']:.3f} x, "
+                         f"{row['peak_omega_L_T_L_vs_no_miss']:.3f} x", ''])
+        rows.append(['peak ω_L/T_L gain, exact sampled loop without misses',
+                     f"{misses['sampled_loop_peak']:.3f} rad/(s N m)", '', '', ''])
     core = results.get('core')
     if core:
         rows.append(['core simulate, scalar', f"{core['simulate_scalar_rate']:,.0f} samples/s",
@@ -724,6 +925,8 @@ def main(argv=None):
                         results[name] = bench_realtime(args, work, listener)
                     elif name == 'core':
                         results[name] = bench_core(args)
+                    elif name == 'misses':
+                        results[name] = bench_misses(args, results.get('realtime'))
                     elif name == 'study':
                         results[name] = bench_study(args)
                     elif name == 'foxglove':
