@@ -55,6 +55,8 @@ def test_lockstep_benchmark_smoke(tmp_path):
             for wire in ('typed', 'raw'):
                 assert math.isclose(row[f'{name} / echo {wire}'],
                                     row[f'{name} rate'] / row[f'echo {wire} rate'], rel_tol=1e-9)
+            cpu = row[f'{name} cpu per sample s']  # NaN when the short run had no steady window
+            assert math.isnan(cpu) or cpu > 0.0
 
 
 @pytest.mark.ros
@@ -71,9 +73,28 @@ def test_realtime_benchmark_smoke(tmp_path):
         assert 0.0 <= realtime['miss_ratio'] <= 1.0
         assert realtime['latency_p50_s'] > 0.0
         assert realtime['bag']['counts'].get('/rig/joint_states', 0) > 0
-        echo = realtime['echo']
-        assert echo['samples'] > 0 and 0.0 <= echo['miss_ratio'] <= 1.0
-        assert 0.0 < echo['latency_p50_s'] <= echo['latency_p99_s'] <= echo['latency_max_s']
+        for key in ('echo', 'echo_recorded'):
+            echo = realtime[key]
+            assert echo['samples'] > 0 and 0.0 <= echo['miss_ratio'] <= 1.0
+            assert 0.0 < echo['latency_p50_s'] <= echo['latency_p99_s'] <= echo['latency_max_s']
+            assert set(realtime['vs_floor'][key]) == {'miss_ratio', 'latency_p99'}
+        # The like-for-like floor's sink read every hop's topic.
+        received = realtime['echo_recorded']['sink_received']
+        assert set(received) == set(echo_topics()) and min(received.values()) > 0
+        assert realtime['watchdog_trips'] >= 0
+        cpu = realtime['cpu_per_sample_s']
+        assert math.isnan(cpu) or (cpu > 0.0 and realtime['cpu_per_sample_by_process'])
+        for name, hop in realtime['hops'].items():
+            assert name in {h[0] for h in bench.HOPS} and hop['p50_s'] <= hop['p99_s']
+        for kinds in realtime['threads'].values():
+            assert set(kinds) <= {'executor', 'dds listener', 'dds events', 'other'}
+    assert 'without_recorder' in layouts['one process']
+    assert 'bag' not in layouts['one process']['without_recorder']
+
+
+def echo_topics():
+    from srrc_ros.bench.echo import TOPICS
+    return TOPICS
 
 
 @pytest.mark.ros

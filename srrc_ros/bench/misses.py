@@ -24,7 +24,7 @@ import numpy as np
 MISS_RATIOS = (0.0, 0.001, 0.003, 0.01, 0.03, 0.1, 0.3)
 PRBS_AMPLITUDE = 0.2  # N m, random binary load torque: far below the torque limits
 PRBS_SECONDS = 8.0  # s of twin per frequency-response estimate
-NPERSEG = 2048  # Welch segment: 0.49 Hz resolution at 1 kHz
+NPERSEG = 2048  # Welch segment (at most half the run): 0.49 Hz resolution at 1 kHz
 
 
 def miss_ages(n: int, ratio: float, seed: int, timeout_samples: float = math.inf) -> np.ndarray:
@@ -64,7 +64,8 @@ def load_response_peak(experiment, ages: np.ndarray, seed: int) -> tuple:
     load = PRBS_AMPLITUDE * np.where(np.random.default_rng(seed + 1000).random(n) < 0.5,
                                      -1.0, 1.0)
     result = simulate(experiment, applied_age=ages, disturbance=load)
-    f, h, _ = metrics.frequency_response(result.t, load, result.omega_L, nperseg=NPERSEG)
+    f, h, _ = metrics.frequency_response(result.t, load, result.omega_L,
+                                         nperseg=min(NPERSEG, n // 2))
     magnitude = np.abs(h[1:])
     i = int(np.argmax(magnitude))
     return float(magnitude[i]), float(f[1:][i]), f[1:], magnitude

@@ -5,6 +5,7 @@ Each node reports one DiagnosticStatus per window (``diagnostics.period``); the 
 thresholds are the ``diagnostics.*`` parameters (srrc_ros/nodes/parameters.py).
 """
 
+import gc
 import math
 import os
 import time
@@ -27,7 +28,8 @@ class LoopDiagnostics:
     'dropped: not finite'; ``saturated(flag)`` tracks time in the torque limit. Each report
     also carries the CPU time of the whole process (all its threads: executor, DDS, timers)
     over the window, in all (``process_cpu_s``) and per sample (``cpu_per_sample_s``), with
-    the ``pid``: nodes sharing a process report the same process (docs/architecture.md §5).
+    the ``pid``, and the process's garbage collections by generation (``gc_collections``):
+    nodes sharing a process report the same process (docs/architecture.md §5).
     Levels: ERROR for faults or p99 latency / miss ratio above the error thresholds, WARN
     above the warning thresholds, OK otherwise.
     """
@@ -43,6 +45,7 @@ class LoopDiagnostics:
         self.backend_values = {}  # the drive backend's latest status, merged on publish
         self.totals = {}
         self.window_cpu_s = time.process_time()
+        self.window_gc = gc_counts()
         self.reset_window()
         node.create_timer(self.limits['period'], self.publish,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -90,6 +93,10 @@ class LoopDiagnostics:
         if self.samples:
             values['cpu_per_sample_s'] = values['process_cpu_s'] / self.samples
         self.window_cpu_s = cpu
+        counts = gc_counts()
+        values['gc_collections'] = '/'.join(str(n - n0) for n, n0 in zip(counts,
+                                                                          self.window_gc))
+        self.window_gc = counts
         if self.periods:
             periods = sorted(self.periods)
             mean = sum(periods) / len(periods)
@@ -140,6 +147,11 @@ class LoopDiagnostics:
             self.faults.pop(key, None)
         else:
             self.faults[key] = message
+
+
+def gc_counts() -> tuple:
+    """Collections so far of each garbage-collector generation of this process."""
+    return tuple(generation['collections'] for generation in gc.get_stats())
 
 
 def format_value(value) -> str:

@@ -202,10 +202,12 @@ def number(text):
         return text
 
 
-def write_params(base, directory, name, **drive):
-    """``base`` with drive parameters overridden (written as a new file)."""
+def write_params(base, directory, name, diagnostics=None, **drive):
+    """``base`` with drive and (for every node) ``diagnostics.*`` overrides, as a new file."""
     document = read_parameters(base)
     node_parameters(document, '/**/drive').update(drive)
+    if diagnostics:
+        node_parameters(document, '/**').setdefault('diagnostics', {}).update(diagnostics)
     return write_parameters(Path(directory) / f'{name}.yaml', document, sort_keys=True)
 
 
@@ -339,6 +341,9 @@ LOOPS = {  # lockstep graphs: name -> srrc-rig arguments
 }
 
 
+LOCKSTEP_WINDOW_S = 0.25  # diagnostics.period of the lockstep runs
+
+
 def bench_lockstep(args, work, listener):
     """
     Graph and echo rates, both layouts, interleaved rounds; medians and ratios.
@@ -348,8 +353,10 @@ def bench_lockstep(args, work, listener):
     and the full graph with the disturbance injector.
     """
     sizes = args.sizes
-    params = write_params(args.params, work, 'lockstep', mode='lockstep',
-                          duration=sizes['lockstep_duration'])
+    # Short diagnostics windows: a lockstep run lasts a few seconds, and the CPU per sample
+    # is taken over its steady windows (all but the first and the last).
+    params = write_params(args.params, work, 'lockstep', {'period': LOCKSTEP_WINDOW_S},
+                          mode='lockstep', duration=sizes['lockstep_duration'])
     rows = {}
     for layout, single in (('separate processes', False), ('one process', True)):
         rates = {name: [] for name in ('echo typed', 'echo raw', *LOOPS)}
@@ -412,6 +419,15 @@ def bench_realtime(args, work, listener):
                     args.sizes['realtime_echo_duration'], rt_priority=priority,
                     timeout=args.sizes['realtime_echo_duration'] + 120.0, recorded=recorded)
             result['vs_floor'] = floor_ratios(result)
+            if not priority and (not args.smoke or extra):
+                # What the recorder's deliveries cost the loop: the same layout without it
+                # (--smoke: one process only, to keep the smoke test short).
+                off = realtime_run(args, work, listener, name.replace(' ', '_') + '_unrecorded',
+                                   extra, args.sizes['realtime_echo_duration'], record=False)
+                result['without_recorder'] = {k: off[k] for k in (
+                    'samples', 'miss_ratio', 'latency_p50_s', 'latency_p99_s_median_window',
+                    'watchdog_trips', 'cpu_per_sample_s', 'cpu_per_sample_by_process',
+                    'threads', 'duration_s')}
             results[name] = result
     return {'layouts': results}
 
@@ -434,14 +450,15 @@ def floor_ratios(result):
 WATCHDOG_TRIP = re.compile(r'no fresh \S*motor_torque_command for')
 
 
-def realtime_run(args, work, listener, name, extra):
-    """One real-time run of the suite (see bench_realtime)."""
-    duration = args.sizes['realtime_duration']
+def realtime_run(args, work, listener, name, extra, duration=None, record=True):
+    """One real-time run of the suite (see bench_realtime); ``record`` False: no recorder."""
+    duration = duration or args.sizes['realtime_duration']
     params = write_params(args.params, work, f'realtime_{name}', mode='realtime',
                           duration=duration)
     bag = Path(work) / f'realtime_bag_{name}'
+    recording = ['--bag', bag] if record else []
     # The threads are sampled over the middle of the run (after start-up and discovery).
-    code, statuses, _, output = run_rig(params, listener, '--mode', 'realtime', '--bag', bag,
+    code, statuses, _, output = run_rig(params, listener, '--mode', 'realtime', *recording,
                                         *extra, timeout=duration + 120.0,
                                         sample_threads=(3.0 + 0.25 * duration,
                                                         0.5 * duration))
@@ -474,8 +491,24 @@ def realtime_run(args, work, listener, name, extra):
                                    + [len(WATCHDOG_TRIP.findall(output))])
     result['cpu_per_sample_s'], result['cpu_per_sample_by_process'] = cpu_per_sample(statuses)
     result['threads'] = per_sample_threads(statuses.get('threads'))
-    result['bag'] = bag_counts(bag, published)
+    result['gc_collections_per_1000_samples'] = gc_rate(windows)
+    if record:
+        result['bag'] = bag_counts(bag, published)
+        result['hops'] = hop_latencies(bag)
     return result
+
+
+def gc_rate(windows):
+    """The drive process's garbage collections per 1000 samples, by generation."""
+    totals, samples = None, 0
+    for window in windows:
+        text = window.get('gc_collections')
+        if not isinstance(text, str) or not window.get('samples'):
+            continue
+        counts = [int(n) for n in text.split('/')]
+        totals = counts if totals is None else [a + b for a, b in zip(totals, counts)]
+        samples += window['samples']
+    return [1000.0 * n / samples for n in totals] if totals and samples else None
 
 
 def per_sample_threads(threads, rate=1000.0):
@@ -487,6 +520,49 @@ def per_sample_threads(threads, rate=1000.0):
                              'wakeups': entry['wakeups'] / samples}
                       for kind, entry in kinds.items()}
             for process, kinds in threads['processes'].items()}
+
+
+HOPS = (  # (name, from topic, to topic), in /rig
+    ('speed_controller: joint_states -> torque_reference', 'joint_states', 'torque_reference'),
+    ('disturbance_observer: torque_reference -> motor_torque_command', 'torque_reference',
+     'motor_torque_command'),
+    ('disturbance_injector: joint_states -> load_torque_command', 'joint_states',
+     'load_torque_command'),
+)
+
+
+def hop_latencies(bag, namespace='/rig'):
+    """
+    Per hop of the loop, p50 and p99 [s] of the delay between two topics of a sample.
+
+    From one bag: each message's log time (when the recorder took it) and its stamp (the
+    sample it answers); a hop is the log time of the answer minus that of its input (the
+    recorder's own delay cancels but for its jitter). (A sample's stamp is no reference: on
+    the sim backend the grid follows the ticks, not the wall clock.)
+    """
+    from srrc_ros.bag.reader import Bag, stamp_ns
+    try:
+        messages = Bag(bag).raw_messages({f'{namespace}/{topic}' for hop in HOPS
+                                          for topic in hop[1:]})
+    except (OSError, ValueError) as error:
+        return {'error': str(error)}
+    times = {}
+    for message in messages:
+        try:
+            key = stamp_ns(message.data)
+        except ValueError:
+            continue
+        times.setdefault(message.topic.rsplit('/', 1)[-1], {}).setdefault(
+            key, message.log_time_ns)
+    result = {}
+    for name, source, target in HOPS:
+        after, before = times.get(target, {}), times.get(source, {})
+        delays = sorted((after[k] - before[k]) * 1e-9 for k in after if k in before)
+        if delays:
+            result[name] = {'p50_s': delays[len(delays) // 2],
+                            'p99_s': delays[min(len(delays) - 1, int(0.99 * len(delays)))],
+                            'samples': len(delays)}
+    return result
 
 
 def bag_counts(bag, published):
@@ -845,6 +921,19 @@ def table(results: dict) -> str:
                 parts.append(f'{process} {total:.0f} us, {wakeups:.1f} wake-ups ({detail})')
             rows.append([f'CPU per sample by process and thread, {layout}', '; '.join(parts),
                          '', '', ''])
+        off = realtime.get('without_recorder')
+        if off:
+            rows.append([f"the same without the recorder, {layout}, {off['duration_s']:g} s",
+                         f"misses {off['miss_ratio']:.3%}, p99 "
+                         f"{off['latency_p99_s_median_window'] * ms:.3f} ms, CPU per sample "
+                         f"{off['cpu_per_sample_s'] * 1e6:.0f} us", 'with the recorder',
+                         f"CPU {realtime['cpu_per_sample_s'] / off['cpu_per_sample_s']:.2f} x"
+                         if off['cpu_per_sample_s'] else '', ''])
+        hops = {k: v for k, v in (realtime.get('hops') or {}).items() if 'p50_s' in v}
+        if hops:
+            rows.append([f'per hop, from the bag (log times), {layout}', '; '.join(
+                f"{name} p50 {hop['p50_s'] * ms:.3f} ms, p99 {hop['p99_s'] * ms:.3f} ms"
+                for name, hop in hops.items()), '', '', ''])
         bag = realtime.get('bag', {})
         if 'counts' in bag:
             rows.append([f'recorder in the real-time run, {layout}',
