@@ -3,11 +3,13 @@ srrc-bench: loop rate against the rclpy floor, real-time deadlines, simulation a
 
 Runs, in one invocation: (1) the lockstep graph (separate processes and one
 process) beside the bare three-hop echo floor, (2) the real-time rig at 1 kHz with the
-recorder, (3) core simulation throughput beside a plain per-sample Python loop, (4) recorder
-throughput and CPU share, (5) srrc-study on a local Ray with 1 and 2 workers beside the
-in-process batched core. Writes ``bench/results.json`` and prints a Markdown table. Every
-timing is reported next to its reference measured in the same run; the machine is shared, so
-nothing here passes or fails on an absolute time. ``--smoke`` uses tiny sizes (the tests).
+recorder beside the bare and the like-for-like echo floors, with its CPU per sample, threads,
+hops and watchdog trips, (2b) the cost of misses on the twin, (3) core simulation throughput
+beside a plain per-sample Python loop, (4) recorder throughput and CPU share, (5) srrc-study
+on a local Ray with 1 and 2 workers beside the in-process batched core. Writes
+``bench/results.json`` and prints a Markdown table. Every timing is reported next to its
+reference measured in the same run; the machine is shared, so nothing here passes or fails
+on an absolute time. ``--smoke`` uses tiny sizes (the tests).
 """
 
 import argparse
@@ -490,7 +492,8 @@ def realtime_run(args, work, listener, name, extra, duration=None, record=True):
     result['watchdog_trips'] = max([int(w.get('total watchdog trips', 0)) for w in windows]
                                    + [len(WATCHDOG_TRIP.findall(output))])
     result['cpu_per_sample_s'], result['cpu_per_sample_by_process'] = cpu_per_sample(statuses)
-    result['threads'] = per_sample_threads(statuses.get('threads'))
+    result['threads'] = per_sample_threads(statuses.get('threads'),
+                                           samples / duration if samples else 1000.0)
     result['gc_collections_per_1000_samples'] = gc_rate(windows)
     if record:
         result['bag'] = bag_counts(bag, published)
@@ -511,7 +514,7 @@ def gc_rate(windows):
     return [1000.0 * n / samples for n in totals] if totals and samples else None
 
 
-def per_sample_threads(threads, rate=1000.0):
+def per_sample_threads(threads, rate):
     """A thread snapshot difference (srrc_ros.bench.threads) per sample at ``rate`` [1/s]."""
     if not threads:
         return {}
