@@ -19,14 +19,14 @@ Two ways to drive it:
   had not arrived by the next tick (the drive's deadline miss).
 
 Run as ``python -m srrc_ros.bench.echo --role relay1|relay2|source`` (one process per role)
-or ``--role all`` (three nodes in one process on one executor).
+or ``--role all`` (three nodes in one process on one executor). Executor:
+``srrc_ros.nodes.common.make_executor`` (EventsExecutor unless SRRC_EXECUTOR=single).
 
 The like-for-like floor (``--recorded``): ``--role sink`` is a recorder-like reader in a
 process of its own (as the suite's recorder always is, docs/architecture.md §6): it takes
 every hop's topic as CDR bytes with the recorder's QoS (reliable, keep last 1000), so each
 publisher delivers to one more reader as the suite's do; the source then waits for two
-readers of its samples before it starts, and the sink prints what it received on SIGINT. Executor:
-``srrc_ros.nodes.common.make_executor`` (EventsExecutor unless SRRC_EXECUTOR=single).
+readers of its samples before it starts, and the sink prints what it received on SIGINT.
 """
 
 import argparse

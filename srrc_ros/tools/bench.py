@@ -950,8 +950,15 @@ def table(results: dict) -> str:
                          f"{row['residual_after_load']:.4f} after the load step; peak "
                          f"ω_L/T_L gain {row['peak_omega_L_T_L']:.3f} rad/(s N m) at "
                          f"{row['peak_hz']:.1f} Hz", 'no misses',
-                         f"{row['residual_after_load_vs_no_miss']:.3f} x, "
-                         f"{row['peak_omega_L_T_L_vs_no_miss']:.3f} x", ''])
+                         f"residual after the load {row['residual_after_load_vs_no_miss']:.3f} "
+                         f"x, peak {row['peak_omega_L_T_L_vs_no_miss']:.3f} x", ''])
+        for layout, measured in misses.get('measured', {}).items():
+            row = measured['costs_at_most']
+            rows.append([f'cost of the measured misses, real time {layout}',
+                         f"{measured['miss_ratio']:.3%} misses: at most the "
+                         f"{row['miss_ratio']:.1%} row", 'no misses',
+                         f"residual after the load {row['residual_after_load_vs_no_miss']:.3f} "
+                         f"x, peak {row['peak_omega_L_T_L_vs_no_miss']:.3f} x", ''])
         rows.append(['peak ω_L/T_L gain, exact sampled loop without misses',
                      f"{misses['sampled_loop_peak']:.3f} rad/(s N m)", '', '', ''])
     core = results.get('core')
