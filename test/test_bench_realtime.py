@@ -94,22 +94,24 @@ def test_thread_sampler_sees_this_threads_cpu_and_a_child():
     assert thread_kind(7, 8, 'dds.ev.0') == 'dds events'
 
 
-def test_cpu_per_sample_counts_each_process_once_over_steady_windows():
-    def windows(pid, values):
-        return [{'samples': 1000.0, 'pid': float(pid), 'cpu_per_sample_s': v} for v in values]
+def test_cpu_per_sample_counts_each_process_once_over_its_busy_windows():
+    def windows(pid, cpu_and_samples):
+        return [{'samples': float(n), 'pid': float(pid), 'process_cpu_s': cpu}
+                for cpu, n in cpu_and_samples]
 
+    start = (5.0, 0)  # the first report: start-up, no sample
     statuses = {
-        '/rig/drive: loop': windows(10, [9.0, 1e-4, 3e-4, 2e-4, 9.0]),  # median 2e-4
-        '/rig/speed_controller: loop': windows(10, [9.0, 5e-4, 9.0]),  # same process
-        '/rig/disturbance_observer: loop': windows(11, [9.0, 1e-4, 9.0]),
-        '/rig/recorder: recording': windows(12, [9.0, 7.0, 9.0]),  # not a control node
+        '/rig/drive: loop': windows(10, [start, (0.1, 500), (0.3, 1000), (0.0, 0)]),
+        '/rig/speed_controller: loop': windows(10, [start, (9.0, 10)]),  # the drive's process
+        '/rig/disturbance_observer: loop': windows(11, [(7.0, 1000), (0.2, 1000)]),
+        '/rig/recorder: recording': windows(12, [start, (7.0, 1000)]),  # not a control node
         'threads': {'window_s': 1.0},
     }
     total, by_pid = bench.cpu_per_sample(statuses)
-    assert total == pytest.approx(3e-4)
-    assert by_pid == {'10': ('drive', pytest.approx(2e-4)),
-                      '11': ('disturbance_observer', pytest.approx(1e-4))}
-    assert math.isnan(bench.cpu_per_sample({'/rig/drive: loop': windows(1, [1.0])})[0])
+    assert by_pid == {'10': ('drive', pytest.approx(0.4 / 1500)),
+                      '11': ('disturbance_observer', pytest.approx(0.2 / 1000))}
+    assert total == pytest.approx(0.4 / 1500 + 0.2 / 1000)
+    assert math.isnan(bench.cpu_per_sample({'/rig/drive: loop': windows(1, [start])})[0])
 
 
 def test_echo_refuses_an_unknown_role(capsys):

@@ -267,22 +267,23 @@ def cpu_per_sample(windows):
     """
     CPU seconds per sample of the control processes, from the nodes' diagnostics windows.
 
-    Each node reports its process's CPU per sample (nodes/diagnostics.py); per process the
-    median over its steady windows (all but the first and last) counts once, whichever of
-    its nodes reported it; the sum over processes is the loop's cost of one sample. Returns
-    ``(total, {pid: (node, seconds)})``; NaN without steady windows.
+    Each node reports its process's CPU time and its samples per window (nodes/diagnostics.py);
+    per process, the CPU of its windows that had samples (all but its first report, which
+    holds the start-up) over their samples counts once, whichever of its nodes reported it
+    (the drive's if it is there). The sum over processes is the loop's cost of one sample.
+    Returns ``(total, {pid: (node, seconds)})``; NaN without such windows.
     """
     per_pid = {}
     for name, entries in windows.items():
         node = name.split(':')[0].rsplit('/', 1)[-1]
         if node not in CONTROL_NODES or not isinstance(entries, list):
             continue
-        steady = [w for w in entries[1:-1] if w.get('samples', 0) > 0
-                  and isinstance(w.get('cpu_per_sample_s'), float)]
-        if not steady:
+        busy = [w for w in entries[1:] if w.get('samples', 0) > 0
+                and isinstance(w.get('process_cpu_s'), float)]
+        if not busy:
             continue
-        pid = int(steady[0].get('pid', 0))
-        value = statistics.median(w['cpu_per_sample_s'] for w in steady)
+        pid = int(busy[0].get('pid', 0))
+        value = sum(w['process_cpu_s'] for w in busy) / sum(w['samples'] for w in busy)
         if pid not in per_pid or node == 'drive':
             per_pid[pid] = (node, value)
     total = sum(v for _, v in per_pid.values()) if per_pid else math.nan
@@ -355,8 +356,8 @@ def bench_lockstep(args, work, listener):
     and the full graph with the disturbance injector.
     """
     sizes = args.sizes
-    # Short diagnostics windows: a lockstep run lasts a few seconds, and the CPU per sample
-    # is taken over its steady windows (all but the first and the last).
+    # Short diagnostics windows: the first report of a node (start-up, left out of the CPU
+    # per sample) then ends well before sample 0.
     params = write_params(args.params, work, 'lockstep', {'period': LOCKSTEP_WINDOW_S},
                           mode='lockstep', duration=sizes['lockstep_duration'])
     rows = {}
