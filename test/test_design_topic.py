@@ -96,6 +96,11 @@ def test_design_topic_at_start_up_and_after_a_retune(tmp_path, start_module_proc
         assert retuned['K_p'] == 1.0 and retuned['K_i'] == pytest.approx(want['K_i'])
 
         # The observer: K retuned, applied when a joint state and a torque reference pair up.
+        # Sample 3 ms must have gone through it first (its torque command is out), else the
+        # retune would take effect at that pair instead of the next one.
+        assert probe.spin_until(lambda: any(
+            m.header.stamp.nanosec == 3_000_000
+            for m in probe.messages['/rig/motor_torque_command']), timeout=10)
         observer = probe.node.create_client(SetParameters,
                                             '/rig/disturbance_observer/set_parameters')
         assert probe.spin_until(observer.service_is_ready, timeout=30)
