@@ -13,7 +13,6 @@ from srrc_ros.bench.reference import reference_loop
 from srrc_ros.core.config import load_experiment
 from srrc_ros.core.simulation import simulate
 from srrc_ros.tools import bench
-from srrc_ros.tools.rig import fifo_allowed
 
 
 def run_bench(tmp_path, *only):
@@ -64,10 +63,8 @@ def test_realtime_benchmark_smoke(tmp_path):
     code, results = run_bench(tmp_path, 'realtime')
     assert code == 0, results
     layouts = results['realtime']['layouts']
-    expected = {'separate processes', 'one process'}
-    if fifo_allowed(bench.RT_PRIORITY):
-        expected |= {f'{layout}, SCHED_FIFO' for layout in expected}
-    assert set(layouts) == expected
+    # Smoke sizes run normal scheduling only (a full run adds the SCHED_FIFO twins).
+    assert set(layouts) == {'separate processes', 'one process'}
     for realtime in layouts.values():
         assert realtime['exit_code'] == 0 and realtime['samples'] > 0
         assert 0.0 <= realtime['miss_ratio'] <= 1.0

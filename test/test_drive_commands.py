@@ -17,6 +17,9 @@ from ros_probe import TopicProbe
 from sensor_msgs.msg import JointState
 import yaml
 
+from srrc_ros.core.config import load_experiment
+from srrc_ros.core.simulation import simulate
+
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 TABLE1 = helpers.REPO_ROOT / 'config' / 'table1_slow_rrc.yaml'
 CONTROLLERS = ('speed_controller', 'disturbance_observer', 'disturbance_injector')
@@ -212,19 +215,23 @@ def rogue_sent(rogue_out):
 
 
 def test_rogue_commands_never_take_over_in_lockstep(tmp_path, start_module_process):
-    # Timing cannot matter in lockstep: under attack the run must equal the clean run exactly.
+    # Timing cannot matter in lockstep: under attack the run must equal the clean run exactly,
+    # and the clean lockstep graph is core.simulate to the bit (test_graph_lockstep.py).
     # (Long enough in rig time to outlast the attack's 1.5 s of wall clock.)
-    clean, _, _ = suite_run(tmp_path, start_module_process, 'clean', 'lockstep', duration=12.0)
     attacked, probe, rogue_out = suite_run(tmp_path, start_module_process, 'attacked',
                                            'lockstep', rogue=True, duration=12.0)
     sent = rogue_sent(rogue_out)
     print(f'rogue sent {sent}')
+    experiment = load_experiment(probe.path)
+    clean = simulate(experiment)
     # The probe, a plain Python subscriber with a queue of 10, may miss samples of a lockstep
-    # run going flat out; every sample both runs show must be the same to the bit.
-    common = sorted(set(clean) & set(attacked))
-    assert len(common) > 0.5 * 12001
-    assert [attacked[k].velocity[1] for k in common] == [clean[k].velocity[1] for k in common]
-    assert [attacked[k].effort[0] for k in common] == [clean[k].effort[0] for k in common]
+    # run going flat out; every sample it shows must be the clean one to the bit. Sample k
+    # carries omega_L[k] and, as its effort, the torque applied over the period before it.
+    shown = sorted(k // experiment.rig.period_ns for k in attacked if k > 0)
+    assert len(shown) > 0.5 * experiment.num_samples
+    by_index = {k // experiment.rig.period_ns: m for k, m in attacked.items()}
+    assert [by_index[k].velocity[1] for k in shown] == [clean.omega_L[k] for k in shown]
+    assert [by_index[k].effort[0] for k in shown] == [clean.T_M_applied[k - 1] for k in shown]
     assert_rogue_dropped_and_flagged(probe, sent, replayed=False)
 
 

@@ -398,8 +398,9 @@ def bench_realtime(args, work, listener):
     """
     60 s at 1 kHz with every node and the recorder, in separate processes and in one.
 
-    Each layout runs with normal scheduling and, where this machine allows it, with the
-    control nodes under SCHED_FIFO (``srrc-rig --rt-priority``). Returns ``{'layouts':
+    Each layout runs with normal scheduling and, where this machine allows it and the sizes
+    are not ``--smoke`` (the same code under another policy), with the control nodes under
+    SCHED_FIFO (``srrc-rig --rt-priority``). Returns ``{'layouts':
     {name: result}}`` with the drive's diagnostics, the bag counts, the watchdog trips, the
     CPU per sample of the control processes (and, per process and kind of thread, CPU and
     wake-ups per sample over the middle of the run: srrc_ros.bench.threads) and, as the
@@ -409,7 +410,7 @@ def bench_realtime(args, work, listener):
     loop's; ``vs_floor`` has the ratios to both.
     """
     layouts = {'separate processes': [], 'one process': ['--single-process']}
-    priorities = [0] + ([RT_PRIORITY] if fifo_allowed(RT_PRIORITY) else [])
+    priorities = [0] + ([RT_PRIORITY] if fifo_allowed(RT_PRIORITY) and not args.smoke else [])
     results = {}
     for priority in priorities:
         for layout, extra in layouts.items():
