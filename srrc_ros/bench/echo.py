@@ -30,6 +30,7 @@ readers of its samples before it starts, and the sink prints what it received on
 """
 
 import argparse
+from collections.abc import Callable
 import json
 import sys
 import time
@@ -47,7 +48,7 @@ ANSWER = JointStateLayout(('motor',), ('effort',))
 RECORDER_DEPTH = 1000  # the recorder's default queue depth (srrc_ros/nodes/recorder.py)
 
 
-def qos():
+def qos() -> 'QoSProfile':  # noqa: F821
     """The control QoS of the node suite (reliable, keep last 10)."""
     from srrc_ros.nodes.common import CONTROL_QOS
     return CONTROL_QOS
@@ -56,7 +57,7 @@ def qos():
 class Sink(Node):
     """A recorder-like reader: every echo topic as bytes, the recorder's QoS; counts them."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         super().__init__('echo_sink')
         from srrc_ros import graph
         recorder_qos = graph.Qos(depth=RECORDER_DEPTH).profile()
@@ -65,7 +66,7 @@ class Sink(Node):
             self.create_subscription(JointState, topic, self.counter(topic), recorder_qos,
                                      raw=True)
 
-    def counter(self, topic):
+    def counter(self, topic) -> Callable:
         """The callback counting the messages of ``topic``."""
         def on_bytes(_):
             self.received[topic] += 1
@@ -75,7 +76,7 @@ class Sink(Node):
 class Wire:
     """Typed or raw messages: ``send(publisher, stamp, value)`` and ``read(msg)``."""
 
-    def __init__(self, kind, layout):
+    def __init__(self, kind, layout) -> None:
         self.raw = kind == 'raw'
         self.layout = layout
         self.msg = JointState()
@@ -83,7 +84,7 @@ class Wire:
         for field in layout.fields:
             setattr(self.msg, field, [0.0] * len(layout.names))
 
-    def send(self, publisher, stamp, value):
+    def send(self, publisher, stamp, value) -> None:
         """Publish ``value`` in the first joint's first field, stamped ``stamp`` [ns]."""
         if self.raw:
             joints = len(self.layout.names)
@@ -95,7 +96,7 @@ class Wire:
         getattr(self.msg, self.layout.fields[0])[0] = value
         publisher.publish(self.msg)
 
-    def read(self, msg):
+    def read(self, msg) -> tuple:
         """``(stamp [ns], first value)`` of a received message."""
         if self.raw:
             sample = self.layout.decode(msg)
@@ -108,7 +109,7 @@ class Wire:
 class Relay(Node):
     """Answer every message on ``inbox`` with a one-joint message on ``outbox``."""
 
-    def __init__(self, name, inbox, outbox, wire, inbox_layout):
+    def __init__(self, name, inbox, outbox, wire, inbox_layout) -> None:
         super().__init__(name)
         self.inbox = Wire(wire, inbox_layout)
         self.outbox = Wire(wire, ANSWER)
@@ -116,7 +117,7 @@ class Relay(Node):
         self.create_subscription(JointState, inbox, self.on_message, qos(),
                                  raw=self.inbox.raw)
 
-    def on_message(self, msg):
+    def on_message(self, msg) -> None:
         """Answer with the same stamp and value."""
         self.outbox.send(self.publisher, *self.inbox.read(msg))
 
@@ -124,7 +125,7 @@ class Relay(Node):
 class Source(Node):
     """Publish samples, time the answers (lockstep, or on a timer at ``rate``)."""
 
-    def __init__(self, samples, warmup, wire, rate=None, seconds=0.0, readers=1):
+    def __init__(self, samples, warmup, wire, rate=None, seconds=0.0, readers=1) -> None:
         super().__init__('echo_source')
         self.readers = readers  # subscriptions of the samples to wait for (2 with a sink)
         from rclpy.task import Future
@@ -146,7 +147,7 @@ class Source(Node):
         self.latencies = []
         self.answered = 0
 
-    def wait_for_graph(self):
+    def wait_for_graph(self) -> None:
         """Start (from inside the executor) once the relays are matched and settled."""
         if self.sent is not None:  # running: re-send a sample lost before the graph matched
             if time.monotonic() - self.sent > 0.5:
@@ -169,13 +170,13 @@ class Source(Node):
             else:
                 self.publish_sample()
 
-    def publish_sample(self):
+    def publish_sample(self) -> None:
         """Publish sample k (stamp k ms)."""
         self.sent = time.monotonic()
         self.sent_ns[self.k] = time.monotonic_ns()
         self.out.send(self.publisher, self.k * 1_000_000, float(self.k))
 
-    def tick(self):
+    def tick(self) -> None:
         """Timed mode: send the next sample (the previous one is late if still unanswered)."""
         if time.perf_counter() - self.started >= self.seconds:
             self.timer.cancel()
@@ -185,7 +186,7 @@ class Source(Node):
         self.publish_sample()
         self.k += 1
 
-    def timed_result(self):
+    def timed_result(self) -> dict:
         """Latency percentiles and deadline misses of the timed mode."""
         latencies = sorted(self.latencies)
         n = len(latencies)
@@ -199,7 +200,7 @@ class Source(Node):
                 'latency_max_s': latencies[-1] if n else float('nan'),
                 'readers': self.readers, 'cpu_s': time.process_time() - self.cpu_started}
 
-    def on_answer(self, msg):
+    def on_answer(self, msg) -> None:
         """An answer: time it (timed mode), or send the next sample / finish (lockstep)."""
         stamp, _ = self.answers.read(msg)
         if self.rate:
@@ -224,7 +225,7 @@ class Source(Node):
         self.publish_sample()
 
 
-def make_nodes(args):
+def make_nodes(args) -> list:
     """The nodes of one role ('all' = the whole echo)."""
     nodes = []
     if args.role in ('relay1', 'all'):
@@ -239,7 +240,7 @@ def make_nodes(args):
     return nodes
 
 
-def main(argv=None):
+def main(argv=None) -> int:
     """Run one role of the echo; the source prints its JSON result."""
     parser = argparse.ArgumentParser(prog='srrc-echo', description=__doc__.split('\n\n')[0])
     parser.add_argument('--role', required=True,

@@ -17,7 +17,7 @@ TOPICS = ('speed_reference', 'torque_reference', 'motor_torque_command',
           'disturbance_estimate', 'load_torque_command', 'joint_states')
 
 
-def main(argv=None):
+def main(argv=None) -> int:
     """Publish the load; print ``start`` and then the JSON result."""
     parser = argparse.ArgumentParser(prog='srrc-bench-load', description=__doc__.split('\n\n')[0])
     parser.add_argument('--namespace', default='/recbench')

@@ -34,7 +34,7 @@ class LoopDiagnostics:
     above the warning thresholds, OK otherwise.
     """
 
-    def __init__(self, node, expected_period):
+    def __init__(self, node, expected_period) -> None:
         self.node = node
         self.expected_period = expected_period
         self.publisher = node.create_publisher(DiagnosticArray, graph.DIAGNOSTICS,

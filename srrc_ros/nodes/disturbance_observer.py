@@ -19,19 +19,13 @@ from srrc_ros.core.config import ControlSettings
 from srrc_ros.core.controllers import build_controller
 from srrc_ros.core.rig import ConfigError
 from srrc_ros.graph import LOAD, MOTOR
-from srrc_ros.nodes.design_topic import DesignPublisher
-from srrc_ros.nodes.diagnostics import LoopDiagnostics
-from srrc_ros.nodes.parameters import (
-    control_from,
-    CONTROL_PARAMS,
-    current,
-    declare,
-    DIAGNOSTIC_PARAMS,
-    overlay,
-    ParameterGate,
-    rig_from,
-    RIG_PARAMS,
+from srrc_ros.nodes.hosting import (  # noqa: F401 (HOST_PARAMS: this node's schema)
+    control_settings,
+    HOST_PARAMS,
+    serve_host,
+    start_host,
 )
+from srrc_ros.nodes.parameters import CONTROL_PARAMS
 from srrc_ros.nodes.runtime import run, SrrcNode
 from srrc_ros.nodes.transport import JointPublisher, subscribe_joints
 from srrc_ros.wire import FIELDS, single_value
@@ -44,19 +38,14 @@ class DisturbanceObserverNode(Node, SrrcNode):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('disturbance_observer', **kwargs)
-        self.init_run_state()
-        declare(self, RIG_PARAMS + CONTROL_PARAMS + DIAGNOSTIC_PARAMS)
-        self.rig = rig_from(current(self, RIG_PARAMS, 'rig.'))
+        start_host(self, CONTROL_PARAMS)
         control = self.build({})
         self.controller = build_controller(self.rig, control)
         if len(self.controller.STAGES) < 2:
             raise ConfigError(f'control.type {control.type!r} has one stage, run in the '
                               f'speed_controller node: start the graph without '
                               f'disturbance_observer')
-        self.design_publisher = DesignPublisher(self)
-        self.design_publisher.publish(self.controller, log=True)
-        self.gate = ParameterGate(self, self.build)
-        self.diagnostics = LoopDiagnostics(self, self.rig.T_s)
+        serve_host(self, self.build)
         self.speeds = {}
         self.references = {}
         self.last_stamp = None
@@ -71,11 +60,7 @@ class DisturbanceObserverNode(Node, SrrcNode):
 
     def build(self, overrides) -> 'ControlSettings':
         """Validate the control settings (current values with ``overrides``)."""
-        control = control_from(overlay(self, CONTROL_PARAMS, overrides, 'control.'))
-        if hasattr(self, 'controller') and control.type != self.controller.settings.type:
-            raise ValueError('control.type can only be set at start-up')
-        control.design(self.rig)  # validates
-        return control
+        return control_settings(self, CONTROL_PARAMS, overrides)
 
     def on_joint_states(self, msg) -> None:
         """Keep omega_M of the sample until its torque reference arrives."""

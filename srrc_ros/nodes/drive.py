@@ -46,7 +46,7 @@ from std_srvs.srv import Trigger
 
 from srrc_ros import graph
 from srrc_ros.core.rig import ConfigError, NS_PER_S
-from srrc_ros.drives.base import backend_class, DriveRuntimeError
+from srrc_ros.drives.base import backend_class, DriveBackend, DriveRuntimeError
 from srrc_ros.drives.safety import (
     CommandGate,
     MotionSupervisor,
@@ -123,7 +123,7 @@ RUNTIME_ERRORS = (ConfigError, DriveRuntimeError, OSError)  # the drives did not
 class DriveNode(LifecycleNode, SrrcNode):
     """The drive as an rclpy lifecycle node (see module docstring)."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs) -> None:
         super().__init__(graph.DRIVE, **kwargs)
         self.init_run_state()
         declare(self, RIG_PARAMS + DRIVE_PARAMS + SUPERVISOR_PARAMS + DIAGNOSTIC_PARAMS)
@@ -158,12 +158,12 @@ class DriveNode(LifecycleNode, SrrcNode):
                 self.get_logger().error(f'autostart failed: {self.activate_error}; exiting')
                 self.finish(1)
 
-    def supervisor_limits(self):
+    def supervisor_limits(self) -> SupervisorLimits:
         """SupervisorLimits from the ``supervisor.*`` parameters (ConfigError names one)."""
         return SupervisorLimits.from_settings(self.rig,
                                               current(self, SUPERVISOR_PARAMS, 'supervisor.'))
 
-    def make_backend(self):
+    def make_backend(self) -> DriveBackend:
         """Build the backend; ConfigError for a bad option or an unsupported mode."""
         backend = self.backend_type(self.rig, self.options,
                                     lambda: self.get_clock().now().nanoseconds)
@@ -239,7 +239,7 @@ class DriveNode(LifecycleNode, SrrcNode):
                                f'{self.describe_limits()}')
         return TransitionCallbackReturn.SUCCESS
 
-    def new_run_state(self):
+    def new_run_state(self) -> None:
         """Create every piece of run state, before anything reads it (on activate)."""
         if self.lockstep:
             self.scheduler = LockstepScheduler(self.required_joints(),
@@ -277,7 +277,7 @@ class DriveNode(LifecycleNode, SrrcNode):
         """Index of the current sample (the scheduler's; 0 before the first run)."""
         return 0 if self.scheduler is None else self.scheduler.k
 
-    def describe_limits(self):
+    def describe_limits(self) -> str:
         """The supervisor limits in one line."""
         return ', '.join(f'{name} {getattr(self.limits, name):.4g} {unit}'
                          for name, (unit, _) in SUPERVISOR_RULES.items())
@@ -297,7 +297,7 @@ class DriveNode(LifecycleNode, SrrcNode):
         self.close()
         return TransitionCallbackReturn.SUCCESS
 
-    def stop_loop(self):
+    def stop_loop(self) -> None:
         """Cancel the loop timers and make the drives safe."""
         for timer in self.loop_timers:
             timer.cancel()
@@ -307,7 +307,7 @@ class DriveNode(LifecycleNode, SrrcNode):
             self.backend.apply(0.0, 0.0)
             self.backend.disable()
 
-    def close(self):
+    def close(self) -> None:
         """Zero torque, idle, release the backend (safe to call more than once)."""
         if self.backend is not None:
             self.stop_loop()
@@ -316,15 +316,15 @@ class DriveNode(LifecycleNode, SrrcNode):
 
     # commands -------------------------------------------------------------------------------
 
-    def on_motor_command(self, msg):
+    def on_motor_command(self, msg) -> None:
         """File a motor torque command."""
         self.on_command(msg, MOTOR)
 
-    def on_load_command(self, msg):
+    def on_load_command(self, msg) -> None:
         """File a load torque command."""
         self.on_command(msg, LOAD)
 
-    def on_command(self, msg, joint):
+    def on_command(self, msg, joint) -> None:
         """Validate a command and keep it if genuine; lockstep steps when sample k is in."""
         if self.backend is None or not self.loop_timers:
             return
@@ -354,7 +354,7 @@ class DriveNode(LifecycleNode, SrrcNode):
 
     # start-up, waiting, progress ------------------------------------------------------------
 
-    def supervise(self):
+    def supervise(self) -> None:
         """
         Start, watch and report the run (every 10 ms).
 
@@ -405,13 +405,13 @@ class DriveNode(LifecycleNode, SrrcNode):
             self.diagnostics.count('resent')
             self.send(*self.last_sample)
 
-    def log_wait(self, now, what):
+    def log_wait(self, now, what) -> None:
         """Log ``waiting for <what>`` at most every 2 s."""
         if self.last_wait_log_ns is None or now - self.last_wait_log_ns >= WAIT_LOG_NS:
             self.last_wait_log_ns = now
             self.get_logger().info(f'waiting for {what}')
 
-    def graph_missing(self):
+    def graph_missing(self) -> list:
         """What the start still waits for (empty when the graph is matched)."""
         missing = [f'a publisher on {self.resolve(COMMAND_TOPICS[j])}'
                    for j in self.required_joints(start=True)
@@ -423,15 +423,15 @@ class DriveNode(LifecycleNode, SrrcNode):
                            f'({have} so far)')
         return missing
 
-    def resolve(self, topic):
+    def resolve(self, topic) -> str:
         """Fully qualified name of a relative topic."""
         return self.resolve_topic_name(topic)
 
-    def required_joints(self, start=False):
+    def required_joints(self, start=False) -> tuple:
         """Joints whose commands a lockstep sample (or, ``start``, sample 0) waits for."""
         return (MOTOR, LOAD) if self.settings['require_load_command'] else (MOTOR,)
 
-    def start_run(self, now):
+    def start_run(self, now) -> None:
         """Sample 0 (lockstep) or the first wall-clock tick (realtime)."""
         self.started = True
         self.start_wall_ns = now
@@ -442,7 +442,7 @@ class DriveNode(LifecycleNode, SrrcNode):
         self.loop_timers.append(self.create_timer(self.rig.T_s, self.realtime_tick,
                                                   clock=Clock(clock_type=STEADY)))
 
-    def report_progress(self, now):
+    def report_progress(self, now) -> None:
         """Log samples done and the rate (the launcher shows these lines)."""
         elapsed = (now - self.start_wall_ns) * 1e-9
         total = f' of {self.num_samples}' if self.settings['duration'] else ''
@@ -453,7 +453,7 @@ class DriveNode(LifecycleNode, SrrcNode):
 
     # lockstep -------------------------------------------------------------------------------
 
-    def publish_sample(self):
+    def publish_sample(self) -> None:
         """Publish sample k and clock; supervise it; wait for its commands."""
         feedback = self.backend.read()
         stamp = self.k * self.period_ns
@@ -468,13 +468,13 @@ class DriveNode(LifecycleNode, SrrcNode):
         self.clock_publisher.publish(self.clock_message)
         self.diagnostics.sample()
 
-    def send(self, stamp, data):
+    def send(self, stamp, data) -> None:
         """Publish an encoded joint state and register it as awaiting commands."""
         self.last_send_ns = time.monotonic_ns()
         self.gate.published(stamp, self.k, self.last_send_ns)
         self.state_publisher.publish_bytes(data)
 
-    def try_step(self):
+    def try_step(self) -> None:
         """Integrate one period once every required command of sample k is in."""
         if self.paced or not self.scheduler.complete():  # paced: sample k is not out yet
             return
@@ -490,12 +490,12 @@ class DriveNode(LifecycleNode, SrrcNode):
 
     # lockstep: back-pressure from the recorder (docs/architecture.md §5, §6) ---------------
 
-    def recorder_present(self):
+    def recorder_present(self) -> bool:
         """True while a recorder's progress publisher is matched (supervise caches it)."""
         return (self.progress_subscription is not None
                 and self.progress_subscription.get_publisher_count() > 0)
 
-    def pace(self, now):
+    def pace(self, now) -> None:
         """Publish sample k (or end the run) unless the recorder is too far behind."""
         final = bool(self.settings['duration']) and self.k >= self.num_samples
         if not self.pacer.released and self.recorder_matched and self.pacer.blocked(
@@ -521,7 +521,7 @@ class DriveNode(LifecycleNode, SrrcNode):
         else:
             self.publish_sample()
 
-    def on_recorder_progress(self, msg):
+    def on_recorder_progress(self, msg) -> None:
         """File the recorder's progress; a paced sample goes out as soon as it may."""
         if self.scheduler is None or not self.lockstep:
             return
@@ -534,7 +534,7 @@ class DriveNode(LifecycleNode, SrrcNode):
 
     # realtime -------------------------------------------------------------------------------
 
-    def realtime_tick(self):
+    def realtime_tick(self) -> None:
         """One wall-clock period: sample, publish, apply the newest genuine command."""
         now_wall = time.monotonic_ns()
         self.diagnostics.sample(now_wall)
@@ -564,7 +564,7 @@ class DriveNode(LifecycleNode, SrrcNode):
                 self.settings['duration'] * NS_PER_S):
             self.end_run(0)
 
-    def run_watchdog(self, now_wall):
+    def run_watchdog(self, now_wall) -> None:
         """Deadline and watchdog: fresh = a genuine motor command for the previous sample."""
         fresh = self.scheduler.fresh(self.gate.newest(MOTOR))
         if fresh is None:  # nothing published yet: no deadline
@@ -586,12 +586,12 @@ class DriveNode(LifecycleNode, SrrcNode):
 
     # both modes -----------------------------------------------------------------------------
 
-    def holding_zero(self):
+    def holding_zero(self) -> bool:
         """True while a fault, the watchdog or the supervisor holds zero torque."""
         return (self.latched_fault is not None or self.watchdog.tripped
                 or self.supervisor.trip is not None)
 
-    def apply_and_report(self, stamp, index, commands):
+    def apply_and_report(self, stamp, index, commands) -> None:
         """Apply [(torque, age)] for (motor, load), limited (zero while held safe); report."""
         if self.holding_zero():
             commands = [NO_COMMAND, NO_COMMAND]
@@ -602,7 +602,7 @@ class DriveNode(LifecycleNode, SrrcNode):
         self.applied_publisher.publish(stamp, (float(commands[0][1]), float(commands[1][1])),
                                        torques)
 
-    def supervise_motion(self, feedback):
+    def supervise_motion(self, feedback) -> None:
         """Run the motion supervisor on a sample; a new trip makes the drives safe."""
         if self.supervisor.trip is not None:
             return
@@ -615,12 +615,12 @@ class DriveNode(LifecycleNode, SrrcNode):
         self.make_safe('supervisor', f'{trip.message} at sample {self.k}: zero torque, '
                        f'drives disabled, latched until ~/reset or re-activation')
 
-    def enable_if_clear(self):
+    def enable_if_clear(self) -> None:
         """Enable the drives again unless something still holds them safe."""
         if not self.holding_zero():
             self.backend.enable()
 
-    def on_reset(self, request, response):
+    def on_reset(self, request, response) -> Trigger.Response:
         """``~/reset``: clear a latched supervisor trip and enable the drives again."""
         if self.backend is None or not self.loop_timers or self.supervisor.trip is None:
             response.success = False
@@ -642,7 +642,7 @@ class DriveNode(LifecycleNode, SrrcNode):
         self.diagnostics.publish()
         return response
 
-    def check_backend(self):
+    def check_backend(self) -> bool:
         """Report the backend's status; a new fault makes the drives safe. True while faulted."""
         status = self.backend.status()
         self.diagnostics.backend_values = status.values  # read when the report goes out
@@ -652,7 +652,7 @@ class DriveNode(LifecycleNode, SrrcNode):
             self.make_safe('fault', f'drive fault: {self.latched_fault}; zero torque, idle')
         return self.latched_fault is not None
 
-    def make_safe(self, key, message):
+    def make_safe(self, key, message) -> None:
         """Zero torque, disable the drives, report ERROR at once."""
         self.backend.apply(0.0, 0.0)
         self.backend.disable()
@@ -660,7 +660,7 @@ class DriveNode(LifecycleNode, SrrcNode):
         self.diagnostics.publish()
         self.get_logger().error(message)
 
-    def end_run(self, code):
+    def end_run(self, code) -> None:
         """The run is over: make the drives safe and end the spin (1 after a trip)."""
         self.stop_loop()
         self.diagnostics.values['samples published'] = self.k
@@ -680,7 +680,7 @@ class DriveNode(LifecycleNode, SrrcNode):
         self.finish(code)
 
 
-def main(args=None):
+def main(args=None) -> int:
     """Console script entry point."""
     return run(DriveNode, args)
 

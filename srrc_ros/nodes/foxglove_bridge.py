@@ -53,7 +53,7 @@ from srrc_ros.core.config import flatten, read_parameter_files
 from srrc_ros.core.rig import ConfigError
 from srrc_ros.nodes.parameters import hint, Param, ros_arguments
 from srrc_ros.nodes.recorder import set_niceness
-from srrc_ros.nodes.runtime import on_stop_signals, settled_heap
+from srrc_ros.nodes.runtime import spin_until_stopped, stop_requested
 
 NODE_NAME = graph.FOXGLOVE_BRIDGE
 LOOPBACK = ('127.0.0.1', 'localhost', '::1')
@@ -527,8 +527,7 @@ def main(args=None) -> int:
     except ConfigError as error:
         print(f'[ERROR] invalid configuration: {error}', file=sys.stderr)
         return 2
-    stop = {'flag': False}
-    on_stop_signals(lambda: stop.update(flag=True))
+    stopped = stop_requested()
     rclpy.init(args=['srrc-foxglove', *ros], signal_handler_options=SignalHandlerOptions.NO)
     overrides = [Parameter(k, value=v) for k, v in (('port', options.port),
                                                      ('host', options.host)) if v is not None]
@@ -555,9 +554,7 @@ def main(args=None) -> int:
         executor = EventsExecutor()
         executor.add_node(node)
         set_niceness(settings['niceness'])
-        with settled_heap():
-            while rclpy.ok() and not stop['flag']:
-                executor.spin_once(timeout_sec=0.1)
+        spin_until_stopped(executor, stopped)
         logger.info('forwarded ' + ', '.join(f'{t}: {n}' for t, n in node.counts.items()))
     except (ConfigError, RuntimeError) as error:
         print(f'[ERROR] {NODE_NAME}: {error}', file=sys.stderr)

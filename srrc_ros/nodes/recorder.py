@@ -110,7 +110,7 @@ from srrc_ros.bag import reader, schemas
 from srrc_ros.bag.writer import BagPathError, BagWriteError, BagWriter, package_version
 from srrc_ros.drives.schedulers import RECORDER_STOPPED_SEC
 from srrc_ros.nodes.parameters import declare, Param
-from srrc_ros.nodes.runtime import on_stop_signals, settled_heap
+from srrc_ros.nodes.runtime import spin_until_stopped, stop_requested
 
 # Every topic of the graph table (srrc_ros/graph.py, docs/architecture.md §4) but the
 # recorder's own progress (module docstring: back-pressure).
@@ -124,7 +124,7 @@ KNOWN_TYPES = {name: topic.message_class() for name, topic in graph.TOPICS.items
 LATCHED_DEPTH = graph.LATCHED_QOS.depth
 
 
-def parameter_value(value):
+def parameter_value(value) -> object:
     """Convert an ``rcl_interfaces/ParameterValue`` into a plain Python value."""
     kind = value.type
     table = {
@@ -148,7 +148,7 @@ def parameter_value(value):
     return result
 
 
-def set_niceness(value):
+def set_niceness(value) -> None:
     """Give every thread of this process (DDS's included) at least nice ``value``."""
     for task in os.listdir('/proc/self/task'):
         tid = int(task)
@@ -159,12 +159,12 @@ def set_niceness(value):
             pass
 
 
-def json_value(value):
+def json_value(value) -> str:
     """JSON-encode a parameter value; NaN / inf become the strings JSON allows Python to read."""
     return json.dumps(value)
 
 
-def node_fqn(name, namespace):
+def node_fqn(name, namespace) -> str:
     """Fully-qualified node name from a name and a namespace."""
     return (namespace.rstrip('/') + '/' + name) if namespace not in ('', '/') else '/' + name
 
@@ -221,7 +221,7 @@ class Recorder(Node):
     :raises BagPathError: ``bag_path`` holds a bag already or cannot be written.
     """
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs) -> None:
         super().__init__(graph.RECORDER, **kwargs)
         declare(self, RECORDER_PARAMS)
         bag_path = self.get_parameter('bag_path').value
@@ -308,7 +308,7 @@ class Recorder(Node):
         if msg_type is not None:
             self._subscribe(topic, msg_type)
 
-    def offered(self, topic):
+    def offered(self, topic) -> list:
         """Publishers of ``topic`` in the graph that the recorder's subscription can match."""
         infos = self.get_publishers_info_by_topic(topic)
         infos = [i for i in infos if i.qos_profile.reliability != ReliabilityPolicy.BEST_EFFORT]
@@ -317,14 +317,14 @@ class Recorder(Node):
                      if i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL]
         return infos
 
-    def unmatched(self, topic, minimum=0):
+    def unmatched(self, topic, minimum=0) -> str | None:
         """``'topic (m of n matched)'`` if a publisher of ``topic`` is not matched, else None."""
         offered = max(len(self.offered(topic)), minimum)
         sub = self.subscriptions_by_topic.get(topic)
         matched = sub.get_publisher_count() if sub is not None else 0
         return f'{topic} ({matched} of {offered} matched)' if matched < offered else None
 
-    def unmatched_topics(self):
+    def unmatched_topics(self) -> list:
         """Recorded topics (not the drive's) whose publishers are not all matched yet."""
         if self.wait_for:
             found = [self.unmatched(t, minimum=1) for t in self.wait_for]
@@ -332,11 +332,11 @@ class Recorder(Node):
             found = [self.unmatched(t) for t in self.topics if t not in self.deferred]
         return [f for f in found if f]
 
-    def expected_nodes(self):
+    def expected_nodes(self) -> set:
         """Fully-qualified names of the nodes whose parameters the bag must hold."""
         return set(self.expected) if self.expected else self.discovered_nodes()
 
-    def discovered_nodes(self):
+    def discovered_nodes(self) -> set:
         """Nodes of the namespace in the graph (own and hidden ones aside), fully qualified."""
         namespace = self.get_namespace()
         own = self.get_fully_qualified_name()
@@ -355,7 +355,7 @@ class Recorder(Node):
         found.discard(own)
         return found
 
-    def unknown_owners(self):
+    def unknown_owners(self) -> list:
         """Recorded topics with an endpoint whose node the graph does not know yet.
 
         DDS discovers endpoints before rmw learns which node they belong to (node name
@@ -367,12 +367,12 @@ class Recorder(Node):
                        if info.node_name.startswith('_NODE_NAME_UNKNOWN')
                        or not info.node_name})
 
-    def params_outstanding(self):
+    def params_outstanding(self) -> list:
         """Expected nodes whose parameters are neither stored nor given up on."""
         return sorted(n for n in self.expected_nodes()
                       if self.params_pending.get(n, {}).get('state') not in ('done', 'failed'))
 
-    def latched_outstanding(self):
+    def latched_outstanding(self) -> list:
         """``'topic from k of n publishers'`` for latched topics still lacking a message."""
         missing = []
         for topic in sorted(self.latched):
@@ -395,7 +395,7 @@ class Recorder(Node):
         own = [t for t in self.deferred if namespace != '/' and t.startswith(namespace)]
         return any(self.count_publishers(t) > 0 for t in own or self.deferred)
 
-    def waiting_for(self):
+    def waiting_for(self) -> list:
         """What the start-up order (module docstring) still waits for, as phrases."""
         if self.phase == 'drive':
             return [f'the drive (no publisher of {", ".join(self.deferred)})']
@@ -731,7 +731,7 @@ class Recorder(Node):
         msg.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(msg)
 
-    def close(self):
+    def close(self) -> None:
         """Close the bag (summary + ``metadata.yaml``); safe to call twice."""
         if self.writer.closed:
             return
@@ -750,15 +750,14 @@ class Recorder(Node):
             f'closed {self.bag_path}: {self.writer.message_count} messages')
 
 
-def main(args=None):
+def main(args=None) -> int:
     """Run the recorder until SIGINT / SIGTERM, then close the bag; returns the exit status.
 
     2: ``bag_path`` unusable (one error line); 1: a write failed while recording.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
-    stop = {'flag': False}
-    on_stop_signals(lambda: stop.update(flag=True))
+    stopped = stop_requested()
     code = 0
     executor = None
     try:
@@ -772,9 +771,7 @@ def main(args=None):
         else:
             executor = SingleThreadedExecutor()
         executor.add_node(node)
-        with settled_heap():
-            while rclpy.ok() and not stop['flag']:
-                executor.spin_once(timeout_sec=0.1)
+        spin_until_stopped(executor, stopped)
     except BagPathError as exc:
         print(f'[ERROR] recorder: bag_path {exc}', file=sys.stderr)
         code = 2

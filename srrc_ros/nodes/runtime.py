@@ -116,6 +116,20 @@ def on_stop_signals(callback) -> None:
         signal.signal(signum, lambda *_: callback())
 
 
+def stop_requested() -> 'Callable[[], bool]':  # noqa: F821
+    """Take SIGINT and SIGTERM (:func:`on_stop_signals`); returns whether one came."""
+    stopped = []
+    on_stop_signals(lambda: stopped.append(True))
+    return lambda: bool(stopped)
+
+
+def spin_until_stopped(executor, stopped) -> None:
+    """Spin ``executor`` in 0.1 s slices, the heap settled, until ``stopped()`` or shutdown."""
+    with settled_heap():
+        while rclpy.ok() and not stopped():
+            executor.spin_once(timeout_sec=0.1)
+
+
 @contextlib.contextmanager
 def settled_heap() -> 'Iterator[None]':  # noqa: F821
     """

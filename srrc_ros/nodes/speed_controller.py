@@ -26,21 +26,18 @@ from rclpy.node import Node
 from srrc_ros.core.controllers import build_controller
 from srrc_ros.core.profiles import ProfileCache
 from srrc_ros.graph import LOAD, MOTOR, MOTOR_TORQUE_COMMAND, TORQUE_REFERENCE
-from srrc_ros.nodes.design_topic import DesignPublisher
-from srrc_ros.nodes.diagnostics import LoopDiagnostics
+from srrc_ros.nodes.hosting import (  # noqa: F401 (HOST_PARAMS: this node's schema)
+    control_settings,
+    HOST_PARAMS,
+    serve_host,
+    start_host,
+)
 from srrc_ros.nodes.parameters import (
-    control_from,
     CONTROL_PARAMS,
-    current,
-    declare,
-    DIAGNOSTIC_PARAMS,
     overlay,
     Param,
-    ParameterGate,
     profile_from,
     profile_params,
-    rig_from,
-    RIG_PARAMS,
 )
 from srrc_ros.nodes.runtime import run, SrrcNode
 from srrc_ros.nodes.transport import JointPublisher, subscribe_joints
@@ -60,16 +57,11 @@ class SpeedControllerNode(Node, SrrcNode):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('speed_controller', **kwargs)
-        self.init_run_state()
-        declare(self, RIG_PARAMS + TUNABLE + DIAGNOSTIC_PARAMS)
-        self.rig = rig_from(current(self, RIG_PARAMS, 'rig.'))
+        start_host(self, TUNABLE)
         settings = self.build({})
         self.controller = build_controller(self.rig, settings[0])
         self.apply_settings(settings)
-        self.design_publisher = DesignPublisher(self)
-        self.design_publisher.publish(self.controller, log=True)
-        self.gate = ParameterGate(self, self.build)
-        self.diagnostics = LoopDiagnostics(self, self.rig.T_s)
+        serve_host(self, self.build)
         self.first_stamp = None
         self.last_stamp = None
         self.last_outputs = None
@@ -88,10 +80,7 @@ class SpeedControllerNode(Node, SrrcNode):
 
     def build(self, overrides) -> tuple:
         """Validate control and reference settings (current values with ``overrides``)."""
-        control = control_from(overlay(self, TUNABLE, overrides, 'control.'))
-        if hasattr(self, 'controller') and control.type != self.controller.settings.type:
-            raise ValueError('control.type can only be set at start-up')
-        control.design(self.rig)  # validates
+        control = control_settings(self, TUNABLE, overrides)
         reference = profile_from(overlay(self, TUNABLE, overrides, 'reference.'), 'reference')
         source = overrides.get('reference_source',
                                self.get_parameter('reference_source').value)

@@ -31,7 +31,7 @@ class JointPublisher:
     the bytes sent, which ``publish_bytes`` can send again.
     """
 
-    def __init__(self, node, topic, names, fields, qos=None):
+    def __init__(self, node, topic, names, fields, qos=None) -> None:
         self.layout = JointStateLayout(names, fields)
         self.publisher = node.create_publisher(JointState, topic,
                                                PUBLISH_QOS if qos is None else qos)

@@ -57,7 +57,7 @@ SIZES = {
 DRIVE_STATUS = '/rig/drive: loop'
 
 
-def parse_args(argv=None):
+def parse_args(argv=None) -> argparse.Namespace:
     """Command-line interface."""
     parser = argparse.ArgumentParser(prog='srrc-bench', description=__doc__.split('\n\n')[0])
     parser.add_argument('--smoke', action='store_true', help='tiny sizes (seconds, not minutes)')
@@ -87,7 +87,7 @@ def parse_args(argv=None):
 
 # -- processes ---------------------------------------------------------------------------------
 
-def child_env():
+def child_env() -> dict:
     """Environment of every child: confined DDS, this checkout importable, unbuffered."""
     env = confine_dds()
     env['PYTHONUNBUFFERED'] = '1'
@@ -98,7 +98,7 @@ def child_env():
     return env
 
 
-def start(module, *args, log=None, rt_priority=0):
+def start(module, *args, log=None, rt_priority=0) -> subprocess.Popen:
     """Start ``python -m module`` in its own process group; stdout piped (text)."""
     proc = subprocess.Popen([sys.executable, '-m', module, *map(str, args)], env=child_env(),
                             stdout=subprocess.PIPE, stderr=log or subprocess.DEVNULL,
@@ -108,7 +108,7 @@ def start(module, *args, log=None, rt_priority=0):
     return proc
 
 
-def stop(proc, timeout=15.0):
+def stop(proc, timeout=15.0) -> int | None:
     """SIGINT, then SIGKILL the process group; return the exit code."""
     if proc.poll() is None:
         try:
@@ -125,7 +125,7 @@ def stop(proc, timeout=15.0):
     return proc.returncode
 
 
-def json_line(proc, timeout):
+def json_line(proc, timeout) -> dict | None:
     """The last JSON line a process prints before it exits (or None)."""
     try:
         out, _ = proc.communicate(timeout=timeout)
@@ -138,7 +138,7 @@ def json_line(proc, timeout):
     return None
 
 
-def cpu_seconds(pid):
+def cpu_seconds(pid) -> float:
     """User + system CPU time of a process [s] from /proc/<pid>/stat."""
     with open(f'/proc/{pid}/stat') as stream:
         fields = stream.read().rsplit(')', 1)[1].split()
@@ -148,7 +148,7 @@ def cpu_seconds(pid):
 class DiagnosticsListener:
     """Collect the suite's /rig/diagnostics in this process (own context, spin thread)."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
@@ -166,21 +166,21 @@ class DiagnosticsListener:
         self.thread = threading.Thread(target=self.spin, daemon=True)
         self.thread.start()
 
-    def on_array(self, array):
+    def on_array(self, array) -> None:
         """Keep every status as (name, {key: value})."""
         for status in array.status:
             self.statuses.append((status.name, {kv.key: kv.value for kv in status.values}))
 
-    def spin(self):
+    def spin(self) -> None:
         """Spin until closed."""
         while self.running:
             self.executor.spin_once(timeout_sec=0.1)
 
-    def take(self, name=DRIVE_STATUS):
+    def take(self, name=DRIVE_STATUS) -> list:
         """Return and forget the collected windows of status ``name`` (values as numbers)."""
         return self.take_all().get(name, [])
 
-    def take_all(self):
+    def take_all(self) -> dict:
         """Return and forget every collected window: ``{status name: [values]}`` (numbers)."""
         statuses, self.statuses = self.statuses, []
         windows = {}
@@ -188,7 +188,7 @@ class DiagnosticsListener:
             windows.setdefault(name, []).append({k: number(v) for k, v in values.items()})
         return windows
 
-    def close(self):
+    def close(self) -> None:
         """Stop spinning and shut the context down."""
         self.running = False
         self.thread.join()
@@ -197,7 +197,7 @@ class DiagnosticsListener:
         self.rclpy.try_shutdown(context=self.context)
 
 
-def number(text):
+def number(text) -> float | str:
     """A diagnostic value as a float when it is one."""
     try:
         return float(text)
@@ -205,7 +205,7 @@ def number(text):
         return text
 
 
-def write_params(base, directory, name, diagnostics=None, **drive):
+def write_params(base, directory, name, diagnostics=None, **drive) -> Path:
     """``base`` with drive and (for every node) ``diagnostics.*`` overrides, as a new file."""
     document = read_parameters(base)
     node_parameters(document, '/**/drive').update(drive)
@@ -214,7 +214,7 @@ def write_params(base, directory, name, diagnostics=None, **drive):
     return write_parameters(Path(directory) / f'{name}.yaml', document, sort_keys=True)
 
 
-def run_rig(params, listener, *extra, timeout=600.0, sample_threads=None):
+def run_rig(params, listener, *extra, timeout=600.0, sample_threads=None) -> tuple:
     """
     Run srrc-rig to completion; return (exit code, windows, wall seconds, output).
 
@@ -247,7 +247,7 @@ def run_rig(params, listener, *extra, timeout=600.0, sample_threads=None):
     return proc.returncode, windows, time.monotonic() - started, output or ''
 
 
-def sample_tree(proc, after_s, window_s, out):
+def sample_tree(proc, after_s, window_s, out) -> None:
     """Thread CPU and wake-ups of ``proc``'s tree over a window (see run_rig) into ``out``."""
     from srrc_ros.bench.threads import ThreadSampler
 
@@ -264,7 +264,7 @@ def sample_tree(proc, after_s, window_s, out):
 CONTROL_NODES = ('drive', 'speed_controller', 'disturbance_observer', 'disturbance_injector')
 
 
-def cpu_per_sample(windows):
+def cpu_per_sample(windows) -> tuple:
     """
     CPU seconds per sample of the control processes, from the nodes' diagnostics windows.
 
@@ -293,7 +293,7 @@ def cpu_per_sample(windows):
 
 # -- 1. lockstep vs the echo floor ---------------------------------------------------------------
 
-def run_echo(single_process, *args, timeout=300.0, rt_priority=0, recorded=False):
+def run_echo(single_process, *args, timeout=300.0, rt_priority=0, recorded=False) -> dict:
     """
     Run the bare three-hop echo (three processes, or three nodes in one); its JSON result.
 
@@ -331,7 +331,7 @@ def run_echo(single_process, *args, timeout=300.0, rt_priority=0, recorded=False
 FINISHED = re.compile(r'run finished after (\d+) samples .* in ([0-9.]+) s')
 
 
-def loop_rate(output):
+def loop_rate(output) -> float:
     """Samples/s of a lockstep run from the drive's closing log line (sample 0 to the end)."""
     match = FINISHED.search(output)
     if not match or not float(match.group(2)):
@@ -348,7 +348,7 @@ LOOPS = {  # lockstep graphs: name -> srrc-rig arguments
 LOCKSTEP_WINDOW_S = 0.25  # diagnostics.period of the lockstep runs
 
 
-def bench_lockstep(args, work, listener):
+def bench_lockstep(args, work, listener) -> dict:
     """
     Graph and echo rates, both layouts, interleaved rounds; medians and ratios.
 
@@ -394,7 +394,7 @@ def bench_lockstep(args, work, listener):
 RT_PRIORITY = 50  # SCHED_FIFO priority of the real-time runs that use it
 
 
-def bench_realtime(args, work, listener):
+def bench_realtime(args, work, listener) -> dict:
     """
     60 s at 1 kHz with every node and the recorder, in separate processes and in one.
 
@@ -437,7 +437,7 @@ def bench_realtime(args, work, listener):
     return {'layouts': results}
 
 
-def floor_ratios(result):
+def floor_ratios(result) -> dict:
     """Misses and p99 latency of a real-time run over each floor's (same layout, same run)."""
     ratios = {}
     for key in ('echo', 'echo_recorded'):
@@ -455,7 +455,7 @@ def floor_ratios(result):
 WATCHDOG_TRIP = re.compile(r'no fresh \S*motor_torque_command for')
 
 
-def realtime_run(args, work, listener, name, extra, duration=None, record=True):
+def realtime_run(args, work, listener, name, extra, duration=None, record=True) -> dict:
     """One real-time run of the suite (see bench_realtime); ``record`` False: no recorder."""
     duration = duration or args.sizes['realtime_duration']
     params = write_params(args.params, work, f'realtime_{name}', mode='realtime',
@@ -504,7 +504,7 @@ def realtime_run(args, work, listener, name, extra, duration=None, record=True):
     return result
 
 
-def gc_rate(windows):
+def gc_rate(windows) -> list | None:
     """The drive process's garbage collections per 1000 samples, by generation."""
     totals, samples = None, 0
     for window in windows:
@@ -517,7 +517,7 @@ def gc_rate(windows):
     return [1000.0 * n / samples for n in totals] if totals and samples else None
 
 
-def per_sample_threads(threads, rate):
+def per_sample_threads(threads, rate) -> dict:
     """A thread snapshot difference (srrc_ros.bench.threads) per sample at ``rate`` [1/s]."""
     if not threads:
         return {}
@@ -537,7 +537,7 @@ HOPS = (  # (name, from topic, to topic), in /rig
 )
 
 
-def hop_latencies(bag, namespace='/rig'):
+def hop_latencies(bag, namespace='/rig') -> dict:
     """
     Per hop of the loop, p50 and p99 [s] of the delay between two topics of a sample.
 
@@ -571,7 +571,7 @@ def hop_latencies(bag, namespace='/rig'):
     return result
 
 
-def bag_counts(bag, published):
+def bag_counts(bag, published) -> dict:
     """Messages per topic in the bag next to the samples the drive published."""
     from srrc_ros.bag.reader import Bag
     try:
@@ -586,7 +586,7 @@ def bag_counts(bag, published):
 
 # -- 2b. the cost of misses, on the twin ------------------------------------------------------
 
-def bench_misses(args, realtime=None):
+def bench_misses(args, realtime=None) -> dict:
     """
     Residual vibration and the |omega_L/T_L| peak against the miss ratio (bench/misses.py).
 
@@ -613,8 +613,8 @@ def bench_misses(args, realtime=None):
 
 # -- 3. core simulation --------------------------------------------------------------------------
 
-def bench_core(args):
-    """Scalar simulate and batched Monte Carlo beside the plain per-sample Python loop."""
+def bench_core(args) -> dict:
+    """Scalar simulate and the batched Monte Carlo beside the plain Python loop (best of 2)."""
     import dataclasses
 
     import numpy as np
@@ -627,20 +627,24 @@ def bench_core(args):
     experiment = load_experiment(args.params)
     short = dataclasses.replace(experiment, duration=sizes['sim_duration'])
     n = short.num_samples
+    def best_of(rounds, function, *args):
+        # The shortest of ``rounds`` runs: one run here was seen to take twice the next one's
+        # time (fresh memory for the Monte Carlo's arrays; other tenants of the host).
+        best, result = math.inf, None
+        for _ in range(rounds):
+            del result
+            started = time.perf_counter()
+            result = function(*args)
+            best = min(best, time.perf_counter() - started)
+        return best, result
+
     timings = {}
-    for name, function in (('plain_loop', reference_loop), ('simulate_scalar', simulate)):
-        started = time.perf_counter()
-        result = function(short)
-        timings[name] = time.perf_counter() - started
-        if name == 'plain_loop':
-            plain = result
-    scalar = result
+    timings['plain_loop'], plain = best_of(2, reference_loop, short)
+    timings['simulate_scalar'], scalar = best_of(2, simulate, short)
     agree = all(np.array_equal(np.asarray(plain[k]), getattr(scalar, k)) for k in plain)
     batch = dataclasses.replace(experiment, duration=sizes['mc_duration'])
     rigs, _ = monte_carlo_rigs(batch.true_rig, sizes['mc_variants'], 0.2)
-    started = time.perf_counter()
-    result = simulate(batch, rigs)
-    mc_seconds = time.perf_counter() - started
+    mc_seconds, result = best_of(2, simulate, batch, rigs)
     finite = bool(np.isfinite(result.omega_L[-1]).all())
     del result
     plain_rate = n / timings['plain_loop']
@@ -658,7 +662,7 @@ def bench_core(args):
 
 # -- 4. recorder ---------------------------------------------------------------------------------
 
-def bench_recorder(args, work):
+def bench_recorder(args, work) -> dict:
     """Rising publish rates on several topics; counts in the bag and recorder CPU share."""
     from srrc_ros.bag.reader import Bag
     from srrc_ros.bench.load import TOPICS
@@ -706,7 +710,7 @@ def bench_recorder(args, work):
 
 # -- 5. design study on Ray ----------------------------------------------------------------------
 
-def bench_study(args):
+def bench_study(args) -> dict:
     """
     srrc-study throughput on a local Ray with 1 and 2 workers beside the in-process core.
 
@@ -771,7 +775,7 @@ def bench_study(args):
 
 # -- 6. the Foxglove bridge on a real-time run -------------------------------------------------
 
-def bench_foxglove(args, work, listener):
+def bench_foxglove(args, work, listener) -> dict:
     """
     Benchmark 2's real-time run with ``srrc-rig --foxglove`` and a client on every channel.
 
@@ -1011,7 +1015,7 @@ def table(results: dict) -> str:
     return report.table(BENCH_COLUMNS, rows)
 
 
-def main(argv=None):
+def main(argv=None) -> int:
     """Console script entry point."""
     args = parse_args(argv)
     os.environ.update(child_env())
