@@ -455,8 +455,8 @@ def test_srrc_tune_refuses_bad_input(tmp_path, capsys):
                     'K_ss: 2.0}\n')
     assert "unknown rig parameter(s) ['K_ss']" in error('--params', typo, '--bag-dir',
                                                         tmp_path / 'o2')
-    assert '--tq-min-samples must be > 0' in error(
-        '--params', CONFIG / 'table1_slow_rrc.yaml', '--tq-min-samples', '-1',
+    assert '--min-tq-samples must be > 0' in error(
+        '--params', CONFIG / 'table1_slow_rrc.yaml', '--min-tq-samples', '-1',
         '--bag-dir', tmp_path / 'o3')
     assert not (tmp_path / 'o2').exists() and not (tmp_path / 'o3').exists()
 

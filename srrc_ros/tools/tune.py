@@ -9,7 +9,7 @@ config/odrive_virtual.yaml):
 1. identification run: srrc-rig with NOMINAL + config/identify.yaml -> ``DIR/identify``;
 2. identification (srrc-identify's core.identification) -> ``DIR/identified.yaml``;
 3. design by the procedure III.E for the identified rig (core.identification.tuned_design:
-   K from step (4) with the smallest allowed T_q = ``--tq-min-samples`` x T_s, T_q by
+   K from step (4) with the smallest allowed T_q = ``--min-tq-samples`` x T_s, T_q by
    eq. 15, the PI by eq. 17, 18) -> ``DIR/tuned.yaml``;
 4. verification run: srrc-rig with NOMINAL + identified.yaml + tuned.yaml + verify.yaml
    (a speed step at 0, a load step from 0.5 s to 0.85 s, then an M-sequence on T_M' for the FRF) ->
@@ -76,7 +76,7 @@ def parse_args(argv) -> argparse.Namespace:
                         help='new directory for the bags, parameter files and report (tune)')
     parser.add_argument('--identify-params', type=Path, default=None,
                         help='the identification overlay (default config/identify.yaml)')
-    parser.add_argument('--tq-min-samples', type=float, default=4.0,
+    parser.add_argument('--min-tq-samples', type=float, default=4.0,
                         help='smallest allowed observer time constant T_q in samples '
                              '(default 4)')
     parser.add_argument('--step', type=float, default=10.0,
@@ -275,8 +275,8 @@ def tune(args) -> int:
     for path in args.params:
         if not path.is_file():
             raise TuneError(f'--params {path}: no such file')
-    if args.tq_min_samples <= 0 or not math.isfinite(args.tq_min_samples):
-        raise TuneError(f'--tq-min-samples must be > 0, got {args.tq_min_samples:g}')
+    if args.min_tq_samples <= 0 or not math.isfinite(args.min_tq_samples):
+        raise TuneError(f'--min-tq-samples must be > 0, got {args.min_tq_samples:g}')
     if args.frf_periods < 2:
         raise TuneError(f'--frf-periods must be >= 2, got {args.frf_periods}')
     identify_params = args.identify_params or config_path('identify.yaml')
@@ -302,12 +302,12 @@ def tune(args) -> int:
     print(f'    {summary(result)} -> {identified_path}', flush=True)
 
     rig = result.rig(nominal)
-    T_q_min = args.tq_min_samples * nominal.T_s
+    T_q_min = args.min_tq_samples * nominal.T_s
     b = float(node_parameters(sections, 'drive').get('control', {}).get('b', 0.0))
     try:
         design = tuned_design(rig, T_q_min, b=b)
     except ConfigError as error:
-        raise TuneError(f'design: {error} (lower --tq-min-samples)') from None
+        raise TuneError(f'design: {error} (lower --min-tq-samples)') from None
     document, header = tuned_document(design, T_q_min)
     tuned_path = write_parameters(out / 'tuned.yaml', document, header)
     progress(3, f'design (III.E): K={design.K:.4g} T_q={design.T_q:.4g} s '
@@ -362,7 +362,7 @@ def report_text(args, result, nominal, design, metrics, f, measured, predicted, 
         '## Identified rig against nominal', '',
         estimates_table(result, nominal), '', summary(result), '',
         '## Design (III.E)', '',
-        f'K by step (4) with T_q >= {args.tq_min_samples:g} T_s, T_q by eq. 15, PI by eq. 17, '
+        f'K by step (4) with T_q >= {args.min_tq_samples:g} T_s, T_q by eq. 15, PI by eq. 17, '
         '18 for the identified J_M0 + J_L.', '',
         table(['quantity', 'value'], design_rows), '',
         "## FRF ω/T_M': predicted (eq. 9, 10; sampled loop) against measured", '',
