@@ -149,3 +149,19 @@ def test_fast_rrc_load_peak_measured_on_the_graph_is_the_one_sample_delay(tmp_pa
     # Near 200 rad/s, well above the delay-free loop's response there.
     assert 180 < at < 260
     assert measured[band].max() > 3 * model[0][band][np.argmax(measured[band])]
+
+
+@pytest.mark.parametrize('jobs', ['0', '9', 'two'])
+def test_a_bad_jobs_count_is_one_line_and_exit_2(jobs, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        demo.main(['--jobs', jobs])
+    assert exit_info.value.code == 2
+    [line] = [x for x in capsys.readouterr().err.splitlines() if 'error' in x]
+    assert '--jobs' in line
+
+
+def test_concurrent_runs_get_distinct_ros_domains(monkeypatch):
+    monkeypatch.setenv('ROS_DOMAIN_ID', '200')
+    domains = demo.demo_domains(3)
+    assert domains[0] == 200 and len(set(domains)) == 3
+    assert all(0 <= d <= demo.MAX_DOMAIN_ID for d in domains)
