@@ -133,6 +133,29 @@ class ResonanceRatioControl:
             self.observer.retune(T_q)
 
 
+def integral_hold(effect, unlimited, output, T_M_applied, threshold) -> 'bool | np.ndarray':
+    """
+    Whether an integral must hold this sample (conditional integration, anti-windup).
+
+    The rule of SpeedController, also used by the one-stage controllers (core.controllers):
+    ``effect`` is the change the integral's increment would make to the
+    output (its sign is what matters); hold when the output is limited (``unlimited !=
+    output``) and the increment pushes further into that limit, or when the motor torque
+    applied over the period that just ended, ``T_M_applied`` [N m] (None: unknown), is at
+    the limit (``|T_M_applied| >= threshold``) and the increment pushes the same way.
+    Floats give a bool, arrays an array of them.
+    """
+    if isinstance(output, float):
+        hold = unlimited != output and effect * unlimited > 0.0
+        if T_M_applied is not None and not hold:
+            hold = abs(T_M_applied) >= threshold and effect * T_M_applied > 0.0
+        return hold
+    hold = (unlimited != output) & (effect * unlimited > 0.0)
+    if T_M_applied is not None:
+        hold = hold | ((np.abs(T_M_applied) >= threshold) & (effect * T_M_applied > 0.0))
+    return hold
+
+
 class SpeedController:
     """
     Two-degree-of-freedom PI speed controller with output limit and anti-windup (Fig. 4).
@@ -191,20 +214,12 @@ class SpeedController:
         integral = self.integral + self.K_i * self.T_s * error
         unlimited = self.K_p * (self.b * omega_ref - omega) + integral
         output = saturate(unlimited, self.torque_limit)
+        self.saturated = unlimited != output
+        hold = integral_hold(error, unlimited, output, T_M_applied, self.applied_threshold)
         if isinstance(output, float):  # one controller: plain floats, same arithmetic
-            self.saturated = unlimited != output
-            hold = self.saturated and error * unlimited > 0.0
-            if T_M_applied is not None and not hold:
-                hold = (abs(T_M_applied) >= self.applied_threshold
-                        and error * T_M_applied > 0.0)
             if not hold:
                 self.integral = integral
             return output
-        self.saturated = unlimited != output
-        hold = self.saturated & (error * unlimited > 0.0)
-        if T_M_applied is not None:
-            hold = hold | ((np.abs(T_M_applied) >= self.applied_threshold)
-                           & (error * T_M_applied > 0.0))
         self.integral = np.where(hold, self.integral, integral)
         if np.ndim(self.integral) == 0:
             self.integral = float(self.integral)

@@ -140,26 +140,3 @@ class Controller:
     def describe(self, record) -> str:
         """One log line for a ``design_record`` (None stands for a non-finite number)."""
         return 'design: ' + ' '.join(f'{key}={value}' for key, value in record.items())
-
-
-def integral_hold(effect, unlimited, output, T_M_applied, threshold) -> 'bool | np.ndarray':
-    """
-    Whether an integral must hold this sample (conditional integration, anti-windup).
-
-    The rule of core.blocks.SpeedController for a one-stage controller whose own output is
-    the motor torque: ``effect`` is the change the integral's increment would make to the
-    output (its sign is what matters); hold when the output is limited (``unlimited !=
-    output``) and the increment pushes further into that limit, or when the motor torque
-    applied over the period that just ended, ``T_M_applied`` [N m] (None: unknown), is at
-    the limit (``|T_M_applied| >= threshold``) and the increment pushes the same way.
-    Floats give a bool, arrays an array of them.
-    """
-    if isinstance(output, float):
-        hold = unlimited != output and effect * unlimited > 0.0
-        if T_M_applied is not None and not hold:
-            hold = abs(T_M_applied) >= threshold and effect * T_M_applied > 0.0
-        return hold
-    hold = (unlimited != output) & (effect * unlimited > 0.0)
-    if T_M_applied is not None:
-        hold = hold | ((np.abs(T_M_applied) >= threshold) & (effect * T_M_applied > 0.0))
-    return hold

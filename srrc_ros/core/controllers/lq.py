@@ -31,7 +31,7 @@ current-estimator form uses the measurement of the sample:
 ``x_hat = x_prior + M (y - C x_prior)``, ``x_prior+ = Phi x_hat + Gamma u_prev``.
 
 Limits: T_M is clipped to T_M_max; the integral holds by the rule of core.blocks
-(core.controllers.base.integral_hold). ``u_prev`` is the clipped command, as applied.
+(core.blocks.integral_hold). ``u_prev`` is the clipped command, as applied.
 """
 
 from dataclasses import dataclass
@@ -39,8 +39,8 @@ import math
 
 import numpy as np
 
-from srrc_ros.core.blocks import APPLIED_TORQUE_TOLERANCE, saturate
-from srrc_ros.core.controllers.base import Controller, integral_hold, LinearForm
+from srrc_ros.core.blocks import APPLIED_TORQUE_TOLERANCE, integral_hold, saturate
+from srrc_ros.core.controllers.base import Controller, LinearForm
 from srrc_ros.core.controllers.params import Spec
 from srrc_ros.core.rig import ConfigError
 from srrc_ros.core.sampled import reduced_plant

@@ -11,7 +11,7 @@ the motor; docs/architecture.md §3).
 Discretization: backward-Euler integral ``I[k] = I[k-1] + K_i T_s e[k]`` as core.blocks;
 derivative filter by backward Euler, ``d[k] = (T_f d[k-1] + omega_M[k] - omega_M[k-1]) /
 (T_f + T_s)``. Anti-windup: conditional integration on the output limit T_M_max and on the
-applied torque (core.controllers.base.integral_hold).
+applied torque (core.blocks.integral_hold).
 
 Gains. 'auto' is a rule of thumb from the paper's own design, the start of the tuning: K_p
 and K_i of eq. 17, 18 for the rigid body J = J_M0 + J_L with T_omega = 1/omega_a, and
@@ -28,8 +28,8 @@ import math
 
 import numpy as np
 
-from srrc_ros.core.blocks import APPLIED_TORQUE_TOLERANCE, saturate
-from srrc_ros.core.controllers.base import Controller, integral_hold, LinearForm
+from srrc_ros.core.blocks import APPLIED_TORQUE_TOLERANCE, integral_hold, saturate
+from srrc_ros.core.controllers.base import Controller, LinearForm
 from srrc_ros.core.controllers.params import Spec
 from srrc_ros.core.design import anti_resonance, INTEGRAL_RATIO, speed_pi_gains
 from srrc_ros.core.rig import ConfigError
