@@ -240,3 +240,27 @@ def test_srrc_rig_refuses_unknown_backend_mode_and_node(tmp_path, run_module):
     node = tmp_path / 'node.yaml'
     node.write_text(yaml.safe_dump(document))
     assert 'did you mean `speed_controller`?' in rig_refuses(run_module, '--params', node)
+
+
+def test_the_recorders_reliability_is_checked_and_real_time_defaults_to_best_effort(tmp_path):
+    from srrc_ros.tools import rig
+
+    typo = edited(tmp_path, lambda d: section(d, '/**/recorder').update(
+        reliability='best-effort'))
+    with pytest.raises(ConfigError) as error:
+        check_parameter_files([typo])
+    assert str(error.value) == (f"{typo}: /**/recorder: reliability must be one of "
+                                f"['reliable', 'best_effort'], got 'best-effort' "
+                                f"(did you mean `best_effort`?)")
+
+    def recorder_overrides(*argv):
+        args = rig.parse_args(['--bag', str(tmp_path / 'bag'), *argv])
+        return rig.Plan(args, check_parameter_files(args.params, '/rig')).overrides('recorder')
+
+    assert recorder_overrides('--params', str(TABLE1), '--mode', 'realtime')[
+        'reliability'] == 'best_effort'
+    assert 'reliability' not in recorder_overrides('--params', str(TABLE1))  # lockstep
+    reliable = edited(tmp_path, lambda d: section(d, '/**/recorder').update(
+        reliability='reliable'), name='reliable.yaml')
+    assert 'reliability' not in recorder_overrides('--params', str(TABLE1), '--params',
+                                                   str(reliable), '--mode', 'realtime')

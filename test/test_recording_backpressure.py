@@ -188,7 +188,7 @@ while True:
 """
 
 
-def run_rig(tmp_path, params, stall_s, burners=0, rogue_progress=False):
+def run_rig(tmp_path, params, stall_s, burners=0, rogue_progress=False, mode='lockstep'):
     """srrc-rig --bag with the recorder stalled mid-run; returns (bag, output)."""
     bag = tmp_path / 'bag'
     procs = [subprocess.Popen([sys.executable, '-c', BURNER]) for _ in range(burners)]
@@ -198,7 +198,7 @@ def run_rig(tmp_path, params, stall_s, burners=0, rogue_progress=False):
     try:
         rig = helpers.start_module('srrc_ros.tools.rig', '--params', CONFIG /
                                    'table1_fast_rrc.yaml', '--params', params, '--bag', bag,
-                                   '--mode', 'lockstep')
+                                   '--mode', mode)
         try:
             stall_recorder(rig, stall_s)
             rig.wait(timeout=90)
@@ -241,6 +241,26 @@ def test_a_stalled_recorder_on_a_loaded_machine_loses_nothing(tmp_path):
     assert reader.sample_gaps(bag)['missing'] == 0
     record = bag.metadata[reader.SAMPLES_RECORD]
     assert (record['samples'], record['missing']) == (str(n), '0')
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_a_best_effort_recorder_stopped_in_real_time_loses_nothing(tmp_path):
+    # Real time cannot wait for the recorder, and srrc-rig records it best-effort: the
+    # recorder's shared-memory port and DDS queues (config/fastdds_shm.xml) must hold a
+    # whole stall (the Fast DDS defaults lose ~430 of 500 samples here).
+    duration = 3.0
+    bag_dir, out = run_rig(tmp_path, params_file(tmp_path, duration), stall_s=0.5,
+                           mode='realtime')
+    assert 'run finished after' in out, out
+    bag = reader.read_bag(bag_dir)
+    assert json.loads(bag.metadata['params:/rig/recorder']['reliability']) == 'best_effort'
+    gaps = reader.sample_gaps(bag)
+    assert gaps['checked'] and gaps['samples'] > 0.9 * duration * NS_PER_S / PERIOD_NS, gaps
+    assert gaps['missing'] == 0, gaps
+    stamps = sample_stamps(bag, '/rig/joint_states')
+    for topic in ('/rig/applied_command', '/rig/motor_torque_command'):
+        assert len(sample_stamps(bag, topic)) >= len(stamps) - 1, topic
 
 
 @pytest.mark.ros

@@ -1,7 +1,20 @@
 """Recorder node: raw subscriptions written untouched into a rosbag2-compatible MCAP bag.
 
 Every subscription is ``raw=True``; the CDR bytes are written as received (never
-re-serialized). QoS: reliable, volatile, keep_last(``depth``, 1000 by default).
+re-serialized). QoS: volatile, keep_last(``depth``, 1000 by default), reliable or best-effort
+(``reliability``; see below).
+
+Reliability (parameter ``reliability``; docs/architecture.md §6): ``reliable`` (the default)
+makes every publisher keep each sample until the recorder acknowledges it (1 s of history,
+``PUBLISH_QOS``), so even a recorder stopped for a second loses nothing. A reliable reader in
+another process costs the publishers: each write restarts a heartbeat timer (a wake-up of Fast
+DDS's event thread) and every acknowledgement is processed, in the loop's process. A
+``best_effort`` reader costs them only the copy into shared memory; the recorder's queues are
+then its DDS listener's (which runs while Python is busy: ``depth`` samples per topic) and the
+shared-memory port (``port_queue_capacity`` in config/fastdds_shm.xml: 1 s of the suite's
+messages at 1 kHz). ``srrc-rig`` records real-time runs best-effort, lockstep runs (which pace
+on the recorder, so a reliable reader costs nothing) reliable. Either way a lost sample is never
+silent: see *Missing samples* below.
 
 Executor (parameter ``executor``):
 
@@ -26,8 +39,8 @@ explains it, so the recorder subscribes the drive's topics (``clock``, ``applied
    before the drive is up.
 2. wait until (a) every other recorded topic that has publishers in the graph has all of them
    matched by the recorder's subscription (``Subscription.get_publisher_count()`` against the
-   graph's ``count_publishers``, not counting best-effort publishers, which a reliable
-   subscription never matches; ``wait_for_topics`` replaces this automatic set by an explicit
+   graph's ``count_publishers``, not counting best-effort publishers when the subscription is
+   reliable, as it never matches them; ``wait_for_topics`` replaces this automatic set by an explicit
    list that must each have >= 1 matched publisher); (b) the parameters of every expected node
    are stored (``expected_nodes``; by default every node in the namespace that the graph
    lists or that owns a publisher or subscription of a recorded topic: the drive included);
@@ -83,7 +96,7 @@ CPU to the control loop, and its 1000-deep queues absorb the delay.
 Before and while recording, the recorder discovers the nodes in its namespace and fetches all
 their parameters (rcl_interfaces ``list_parameters`` / ``get_parameters``, asynchronously with a
 timeout), and writes them as metadata records ``params:<fully-qualified node name>`` (values
-JSON-encoded), plus ``srrc_ros`` (package version, topics, start time) and
+JSON-encoded; its own too), plus ``srrc_ros`` (package version, topics, start time) and
 ``srrc_ros.expected`` (start-up order, step 2). SIGINT / SIGTERM close the bag properly (summary
 + ``metadata.yaml``).
 """
@@ -180,6 +193,9 @@ RECORDER_PARAMS = [
     Param('chunk_period_s', 1.0, 'longest log time one chunk spans (what a SIGKILL can cost) '
           '[s]', 1e-3, 3600.0, read_only=True),
     Param('depth', 1000, 'subscription queue depth per topic', 1, 100000, read_only=True),
+    Param('reliability', 'reliable', "'reliable' (publishers hold 1 s for the recorder) or "
+          "'best_effort' (cheaper for the publishers; srrc-rig's choice in real time)",
+          read_only=True, choices=('reliable', 'best_effort')),
     Param('param_timeout_s', 10.0, "longest wait for a node's parameter services [s]",
           0.1, 3600.0),
     Param('discovery_period_s', 0.5, 'period of the graph discovery [s]', 0.01, 60.0,
@@ -236,7 +252,8 @@ class Recorder(Node):
                                 chunk_period_s=self.get_parameter('chunk_period_s').value,
                                 reserve_bytes=self.get_parameter('reserve_bytes').value)
         depth = self.get_parameter('depth').value
-        self.qos = graph.Qos(depth=depth).profile()
+        self.reliable = self.get_parameter('reliability').value == 'reliable'
+        self.qos = graph.Qos(depth=depth, reliable=self.reliable).profile()
         self.latched_qos = graph.LATCHED_QOS.profile()
         self.topics = [self.resolve_topic_name(t) for t in self.get_parameter('topics').value]
         self.latched = {self.resolve_topic_name(t) for t in self.get_parameter(
@@ -264,6 +281,10 @@ class Recorder(Node):
                 'version': package_version(), 'topics': json.dumps(self.topics),
                 'namespace': self.get_namespace(),
                 'started': datetime.datetime.now().isoformat()})
+            # Its own parameters too: how it recorded (reliability, depth) explains a gap.
+            self.writer.add_metadata('params:' + self.get_fully_qualified_name(), {
+                name: json_value(parameter.value)
+                for name, parameter in self.get_parameters_by_prefix('').items()})
         except BagWriteError as exc:
             self.writer.discard()
             raise BagPathError(f'{self.writer.directory}: cannot write a bag there: '
@@ -311,7 +332,9 @@ class Recorder(Node):
     def offered(self, topic) -> list:
         """Publishers of ``topic`` in the graph that the recorder's subscription can match."""
         infos = self.get_publishers_info_by_topic(topic)
-        infos = [i for i in infos if i.qos_profile.reliability != ReliabilityPolicy.BEST_EFFORT]
+        if self.reliable or topic in self.latched:  # latched subscriptions are reliable
+            infos = [i for i in infos
+                     if i.qos_profile.reliability != ReliabilityPolicy.BEST_EFFORT]
         if topic in self.latched:
             infos = [i for i in infos
                      if i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL]

@@ -155,6 +155,11 @@ class Plan:
             overrides['wait_for_topics'] = self.published_topics()
             # The bag holds these nodes' parameters before the drive's topics are subscribed.
             overrides['expected_nodes'] = [n for n in self.nodes if n != suite.RECORDER]
+            # Real time records best-effort unless a file says otherwise: a reliable reader
+            # costs the loop's publishers (nodes/recorder.py, docs/architecture.md §6).
+            if self.mode == 'realtime' and 'reliability' not in node_parameters(
+                    self.sections, suite.RECORDER, self.namespace):
+                overrides['reliability'] = 'best_effort'
         if self.args.use_sim_time and node in CONTROLLERS:
             overrides['use_sim_time'] = True
         return overrides
