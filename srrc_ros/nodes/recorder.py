@@ -40,14 +40,15 @@ explains it, so the recorder subscribes the drive's topics (``clock``, ``applied
 2. wait until (a) every other recorded topic that has publishers in the graph has all of them
    matched by the recorder's subscription (``Subscription.get_publisher_count()`` against the
    graph's ``count_publishers``, not counting best-effort publishers when the subscription is
-   reliable, as it never matches them; ``wait_for_topics`` replaces this automatic set by an explicit
-   list that must each have >= 1 matched publisher); (b) the parameters of every expected node
-   are stored (``expected_nodes``; by default every node in the namespace that the graph
-   lists or that owns a publisher or subscription of a recorded topic: the drive included);
-   (c) every latched topic (``design``: subscribed transient_local, so the message published
-   at start-up arrives even though it was sent before the recorder matched) has a message from
-   each of its transient_local publishers. Then a metadata record ``srrc_ros.expected`` names
-   those nodes and latched publishers, so ``srrc-bag info`` can tell a bag that lacks one.
+   reliable, as it never matches them; ``wait_for_topics`` replaces this automatic set by an
+   explicit list that must each have >= 1 matched publisher); (b) the parameters of every
+   expected node are stored (``expected_nodes``; by default every node in the namespace that
+   the graph lists or that owns a publisher or subscription of a recorded topic: the drive
+   included); (c) every latched topic (``design``: subscribed transient_local, so the message
+   published at start-up arrives even though it was sent before the recorder matched) has a
+   message from each of its transient_local publishers. Then a metadata record
+   ``srrc_ros.expected`` names those nodes and latched publishers, so ``srrc-bag info`` can
+   tell a bag that lacks one.
 3. subscribe the drive topics but the last, and wait until they match the drive's publishers;
 4. subscribe the last drive topic (``joint_states``).
 
