@@ -54,8 +54,13 @@ def test_lockstep_benchmark_smoke(tmp_path):
             for wire in ('typed', 'raw'):
                 assert math.isclose(row[f'{name} / echo {wire}'],
                                     row[f'{name} rate'] / row[f'echo {wire} rate'], rel_tol=1e-9)
+        for name in bench.LOOPS:
             cpu = row[f'{name} cpu per sample s']  # NaN when the short run had no steady window
             assert math.isnan(cpu) or cpu > 0.0
+    recorded = layouts['one process']  # smoke sizes record in one process only
+    assert recorded[f'{bench.RECORDED} rate'] > 0.0
+    cpu = recorded[f'{bench.RECORDED} cpu per sample s']
+    assert math.isnan(cpu) or cpu > 0.0
 
 
 @pytest.mark.ros
@@ -87,6 +92,10 @@ def test_realtime_benchmark_smoke(tmp_path):
             assert set(kinds) <= {'executor', 'dds listener', 'dds events', 'other'}
     assert 'without_recorder' in layouts['one process']
     assert 'bag' not in layouts['one process']['without_recorder']
+    pinned = layouts['one process']['pinned']  # srrc-rig --recorder-cpus (2+ CPUs)
+    assert len(pinned) == min(1, len(bench.pinnings()))
+    for run in pinned.values():
+        assert run['samples'] > 0 and run['bag']['joint_states_lost'] == 0
 
 
 def echo_topics():

@@ -72,24 +72,64 @@ def scheduling_policies(module, namespace):
     return None
 
 
-def test_rt_priority_puts_the_control_nodes_under_sched_fifo(tmp_path, start_module_process):
+def allowed_cpus(module, namespace):
+    """The CPUs every thread of the running ``module`` node in ``namespace`` may run on."""
+    for proc in Path('/proc').iterdir():
+        try:
+            argv = (proc / 'cmdline').read_bytes().split(b'\0')
+        except OSError:
+            continue
+        if module.encode() in argv and f'__ns:={namespace}'.encode() in argv:
+            return {frozenset(os.sched_getaffinity(int(task.name)))
+                    for task in (proc / 'task').iterdir()}
+    return None
+
+
+def test_scheduling_options_reach_every_thread_of_the_control_nodes(tmp_path,
+                                                                     start_module_process):
+    # --rt-priority: SCHED_FIFO for the control nodes, not the recorder (where allowed);
+    # --loop-cpus / --recorder-cpus: each set of nodes on its CPUs (2+ CPUs).
     from srrc_ros.tools.rig import fifo_allowed
-    if not fifo_allowed(10):
-        pytest.skip('SCHED_FIFO is not allowed on this machine')
+    fifo = fifo_allowed(10)
+    cpus = sorted(os.sched_getaffinity(0))
+    if not fifo and len(cpus) < 2:
+        pytest.skip('SCHED_FIFO is not allowed and there is one CPU')
+    pins = ['--loop-cpus', str(cpus[0]), '--recorder-cpus', str(cpus[1])] if len(cpus) > 1 \
+        else []
     rig = start_module_process('srrc_ros.tools.rig', '--params', TABLE1, '--mode', 'realtime',
-                               '--duration', '30', '--namespace', 'rt_rig', '--rt-priority',
-                               '10', '--bag', tmp_path / 'bag')
+                               '--duration', '30', '--namespace', 'rt_rig', '--bag',
+                               tmp_path / 'bag', *(['--rt-priority', '10'] if fifo else []),
+                               *pins)
     try:
         assert helpers.wait_for_output(rig, 'progress: sample', timeout=60), \
             helpers.process_output(rig)
-        assert 'SCHED_FIFO priority 10' in helpers.process_output(rig)
-        for node in ('drive', 'speed_controller', 'disturbance_observer',
-                     'disturbance_injector'):
-            assert scheduling_policies(f'srrc_ros.nodes.{node}', '/rt_rig') == {
-                os.SCHED_FIFO}, node
-        assert scheduling_policies('srrc_ros.nodes.recorder', '/rt_rig') == {os.SCHED_OTHER}
+        nodes = ('drive', 'speed_controller', 'disturbance_observer', 'disturbance_injector')
+        if fifo:
+            assert 'SCHED_FIFO priority 10' in helpers.process_output(rig)
+            for node in nodes:
+                assert scheduling_policies(f'srrc_ros.nodes.{node}', '/rt_rig') == {
+                    os.SCHED_FIFO}, node
+            assert scheduling_policies('srrc_ros.nodes.recorder', '/rt_rig') == {
+                os.SCHED_OTHER}
+        if pins:  # every thread, DDS's included
+            for node in nodes:
+                assert allowed_cpus(f'srrc_ros.nodes.{node}', '/rt_rig') == {
+                    frozenset({cpus[0]})}, node
+            assert allowed_cpus('srrc_ros.nodes.recorder', '/rt_rig') == {
+                frozenset({cpus[1]})}
     finally:
         helpers.stop_process(rig)
+
+
+def test_a_bad_cpu_list_is_refused(run_module):
+    allowed = ','.join(map(str, sorted(os.sched_getaffinity(0))))
+    for bad, error in (('0-x', "not a CPU list such as 0 or 0,2-3: '0-x'"),
+                       ('4096', f"'4096' names CPUs this process may not use (allowed: "
+                                f"{allowed})")):
+        result = run_module('srrc_ros.tools.rig', '--params', TABLE1, '--loop-cpus', bad)
+        assert result.returncode == 2 and '[drive]' not in result.stdout, result.stdout
+        assert result.stdout.strip().splitlines()[-1] == (
+            f'srrc-rig: error: argument --loop-cpus: {error}'), result.stdout
 
 
 def refused(result):

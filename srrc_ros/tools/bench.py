@@ -345,6 +345,7 @@ LOOPS = {  # lockstep graphs: name -> srrc-rig arguments
 }
 
 
+RECORDED = 'full graph recorded'  # the full graph with --bag
 LOCKSTEP_WINDOW_S = 0.25  # diagnostics.period of the lockstep runs
 
 
@@ -362,9 +363,10 @@ def bench_lockstep(args, work, listener) -> dict:
     params = write_params(args.params, work, 'lockstep', {'period': LOCKSTEP_WINDOW_S},
                           mode='lockstep', duration=sizes['lockstep_duration'])
     rows = {}
+    runs = 0
     for layout, single in (('separate processes', False), ('one process', True)):
-        rates = {name: [] for name in ('echo typed', 'echo raw', *LOOPS)}
-        cpus = {name: [] for name in LOOPS}
+        rates = {name: [] for name in ('echo typed', 'echo raw', *LOOPS, RECORDED)}
+        cpus = {name: [] for name in (*LOOPS, RECORDED)}
         for _ in range(sizes['rounds']):
             for wire in ('typed', 'raw'):
                 rates[f'echo {wire}'].append(run_echo(
@@ -376,11 +378,26 @@ def bench_lockstep(args, work, listener) -> dict:
                     raise RuntimeError(f'lockstep rig failed ({layout}, {name}): exit {code}')
                 rates[name].append(loop_rate(output))
                 cpus[name].append(cpu_per_sample(windows)[0])
+            # The reference of the real-time CPU with the recorder on (the lockstep drive
+            # paces on it, so only the CPU per sample compares, not the rate); --smoke: one
+            # process only, to keep the smoke test short.
+            if args.smoke and not single:
+                continue
+            runs += 1
+            code, windows, _, output = run_rig(params, listener, '--bag',
+                                               Path(work) / f'lockstep_bag_{runs}',
+                                               *(['--single-process'] if single else []))
+            if code != 0:
+                raise RuntimeError(f'lockstep rig failed ({layout}, {RECORDED}): exit {code}')
+            rates[RECORDED].append(loop_rate(output))
+            cpus[RECORDED].append(cpu_per_sample(windows)[0])
+        rates = {name: values for name, values in rates.items() if values}
         row = {f'{name} rates': values for name, values in rates.items()}
         row.update({f'{name} rate': statistics.median(values) for name, values in rates.items()})
-        for name in LOOPS:
+        for name in cpus.keys() & rates.keys():
             finite = [c for c in cpus[name] if math.isfinite(c)]
             row[f'{name} cpu per sample s'] = statistics.median(finite) if finite else math.nan
+        for name in LOOPS:
             for wire in ('typed', 'raw'):
                 row[f'{name} / echo {wire}'] = statistics.median(
                     g / e for g, e in zip(rates[name], rates[f'echo {wire}']))
@@ -425,16 +442,39 @@ def bench_realtime(args, work, listener) -> dict:
                     timeout=args.sizes['realtime_echo_duration'] + 120.0, recorded=recorded)
             result['vs_floor'] = floor_ratios(result)
             if not priority and (not args.smoke or extra):
-                # What the recorder's deliveries cost the loop: the same layout without it
-                # (--smoke: one process only, to keep the smoke test short).
-                off = realtime_run(args, work, listener, name.replace(' ', '_') + '_unrecorded',
-                                   extra, args.sizes['realtime_echo_duration'], record=False)
-                result['without_recorder'] = {k: off[k] for k in (
-                    'samples', 'miss_ratio', 'latency_p50_s', 'latency_p99_s_median_window',
-                    'watchdog_trips', 'cpu_per_sample_s', 'cpu_per_sample_by_process',
-                    'threads', 'duration_s')}
+                # Shorter variants of the same layout (--smoke: one process only, to keep the
+                # smoke test short): without the recorder, which prices its deliveries, and
+                # pinned to CPUs (srrc-rig --loop-cpus / --recorder-cpus).
+                short = args.sizes['realtime_echo_duration']
+                tag = name.replace(' ', '_')
+                result['without_recorder'] = short_run(realtime_run(
+                    args, work, listener, tag + '_unrecorded', extra, short, record=False))
+                result['pinned'] = {
+                    label: short_run(realtime_run(args, work, listener, f'{tag}_pinned_{i}',
+                                                  [*extra, *pins], short))
+                    for i, (label, pins) in enumerate(list(pinnings().items())[
+                        :1 if args.smoke else None])}
             results[name] = result
     return {'layouts': results}
+
+
+def short_run(result) -> dict:
+    """The summary of a shorter real-time variant (see bench_realtime)."""
+    return {k: result[k] for k in result if k in (
+        'samples', 'miss_ratio', 'latency_p50_s', 'latency_p99_s_median_window',
+        'watchdog_trips', 'cpu_per_sample_s', 'cpu_per_sample_by_process', 'threads',
+        'duration_s', 'bag')}
+
+
+def pinnings() -> dict:
+    """The CPU pinnings measured: ``{label: srrc-rig arguments}`` (none on one CPU)."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        return {}
+    first, last = cpus[0], cpus[-1]
+    return {f'recorder on CPU {last}': ['--recorder-cpus', last],
+            f'loop on CPU {first}, recorder on CPU {last}': ['--loop-cpus', first,
+                                                               '--recorder-cpus', last]}
 
 
 def floor_ratios(result) -> dict:
@@ -892,6 +932,11 @@ def table(results: dict) -> str:
                 if math.isfinite(cpu):
                     rows.append([f'lockstep {name}, {layout}: CPU per sample',
                                  f'{cpu * 1e6:.0f} us', '', '', ''])
+            cpu = row.get(f'{RECORDED} cpu per sample s', math.nan)
+            if f'{RECORDED} rate' in row:
+                rows.append([f'lockstep full graph with the recorder, {layout}',
+                             f"{row[f'{RECORDED} rate']:,.0f} samples/s (paced by the "
+                             f"recorder), CPU per sample {cpu * 1e6:.0f} us", '', '', ''])
     for layout, realtime in results.get('realtime', {}).get('layouts', {}).items():
         ms = 1e3
         rows.append([f"real time 1 kHz, {layout}, {realtime['duration_s']:g} s, recorder on",
@@ -921,13 +966,17 @@ def table(results: dict) -> str:
             rows.append([f'watchdog trips, {layout}', f"{realtime['watchdog_trips']}", '', '',
                          '0'])
         cpu = realtime.get('cpu_per_sample_s', math.nan)
-        lock = (results.get('lockstep', {}).get('layouts', {}).get(
-            layout.replace(', SCHED_FIFO', ''), {}).get('full graph cpu per sample s', math.nan))
+        lockstep_row = results.get('lockstep', {}).get('layouts', {}).get(
+            layout.replace(', SCHED_FIFO', ''), {})
+        references = [(what, lockstep_row.get(f'{key} cpu per sample s', math.nan)) for what, key
+                      in (('lockstep full graph', 'full graph'),
+                          ('with the recorder', RECORDED))]
+        references = [(what, value) for what, value in references if math.isfinite(value)]
         if math.isfinite(cpu):
             rows.append([f'CPU per sample of the control processes, {layout}',
-                         f'realtime {cpu * 1e6:.0f} us', f'lockstep full graph '
-                         f'{lock * 1e6:.0f} us' if math.isfinite(lock) else '',
-                         f'{cpu / lock:.2f} x' if math.isfinite(lock) else '', '<= 2 x'])
+                         f'realtime {cpu * 1e6:.0f} us',
+                         '; '.join(f'{what} {value * 1e6:.0f} us' for what, value in references),
+                         '; '.join(f'{cpu / value:.2f} x' for _, value in references), '<= 2 x'])
         threads = realtime.get('threads') or {}
         if threads:
             parts = []
@@ -947,6 +996,15 @@ def table(results: dict) -> str:
                          f"{off['cpu_per_sample_s'] * 1e6:.0f} us", 'with the recorder',
                          f"CPU {realtime['cpu_per_sample_s'] / off['cpu_per_sample_s']:.2f} x"
                          if off['cpu_per_sample_s'] else '', ''])
+        for label, pinned in (realtime.get('pinned') or {}).items():
+            ratios = [f'{pinned[key] / realtime[key]:.2f} x' if realtime[key] else 'inf x'
+                      for key in ('miss_ratio', 'cpu_per_sample_s')]
+            rows.append([f"pinned: {label}, {layout}, {pinned['duration_s']:g} s",
+                         f"misses {pinned['miss_ratio']:.3%}, p99 "
+                         f"{pinned['latency_p99_s_median_window'] * ms:.3f} ms, CPU per sample "
+                         f"{pinned['cpu_per_sample_s'] * 1e6:.0f} us, watchdog trips "
+                         f"{pinned['watchdog_trips']}", 'not pinned (above): misses, CPU',
+                         ', '.join(ratios), ''])
         hops = {k: v for k, v in (realtime.get('hops') or {}).items() if 'p50_s' in v}
         if hops:
             rows.append([f'per hop, from the bag (log times), {layout}', '; '.join(

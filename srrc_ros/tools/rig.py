@@ -77,6 +77,12 @@ def parse_args(argv=None) -> argparse.Namespace:
                         metavar='0-99', help='realtime mode: run the control nodes under '
                         'SCHED_FIFO at this priority (needs CAP_SYS_NICE; 0 = off; the '
                         'recorder keeps normal scheduling)')
+    parser.add_argument('--loop-cpus', type=cpu_list, metavar='LIST',
+                        help='pin the control nodes (with --single-process: this process) to '
+                             'these CPUs, e.g. 0 or 0,2-3 (default: any)')
+    parser.add_argument('--recorder-cpus', type=cpu_list, metavar='LIST',
+                        help='pin the recorder and the Foxglove bridge to these CPUs '
+                             '(default: any)')
     parser.add_argument('--start-timeout', type=positive, default=30.0, metavar='S',
                         help='each node must join the ROS graph within S seconds of its '
                              'start (default 30)')
@@ -106,6 +112,35 @@ def positive(text) -> float:
     if not value > 0.0 or value == float('inf'):
         raise argparse.ArgumentTypeError(f'must be > 0 and finite, got {text!r}')
     return value
+
+
+def cpu_list(text) -> frozenset:
+    """A CPU list such as ``0,2-3`` of CPUs this process may use (an argparse type)."""
+    allowed = os.sched_getaffinity(0)
+    cpus = set()
+    try:
+        for part in text.split(','):
+            first, _, last = part.partition('-')
+            cpus.update(range(int(first), int(last or first) + 1))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'not a CPU list such as 0 or 0,2-3: {text!r}') from None
+    if not cpus or not cpus <= allowed:
+        raise argparse.ArgumentTypeError(
+            f'{text!r} names CPUs this process may not use (allowed: '
+            f"{','.join(map(str, sorted(allowed)))})")
+    return frozenset(cpus)
+
+
+def pin(cpus, pid=0) -> None:
+    """
+    Pin a process to ``cpus`` (None: leave it); threads it creates later inherit it.
+
+    Measured (README, Benchmarks): the recorder on a CPU of its own takes its work off the
+    loop's; the loop pinned to one CPU of a 2-CPU machine missed more deadlines, as it cannot
+    move when something else runs there.
+    """
+    if cpus:
+        os.sched_setaffinity(pid, cpus)
 
 
 class Plan:
@@ -317,9 +352,13 @@ def start_processes(plan, nodes, children) -> None:
                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                    process_group=0, preexec_fn=die_with_parent,
                                    pass_fds=(plan.overrides_file.fileno(),))
-        if plan.rt_priority and node not in OWN_SCHEDULING:
-            # The child is still starting Python, single-threaded: its threads inherit this.
-            fifo(plan.rt_priority, process.pid)
+        # The child is still starting Python, single-threaded: its threads inherit these.
+        if node in OWN_SCHEDULING:
+            pin(plan.args.recorder_cpus, process.pid)
+        else:
+            pin(plan.args.loop_cpus, process.pid)
+            if plan.rt_priority:
+                fifo(plan.rt_priority, process.pid)
         child = children[node] = Child(node, process)
         threading.Thread(target=relay, args=(node, process.stdout, plan.args.quiet,
                                              child.lines, child.seen), daemon=True).start()
@@ -576,8 +615,10 @@ def run_single_process(plan, stop, timeouts) -> int:
         own = [n for n in plan.nodes if n in OWN_SCHEDULING]
         if own:
             start_processes(plan, own, recorder)
+        # After the recorder started: it keeps its own scheduling and CPUs.
+        pin(plan.args.loop_cpus)
         if plan.rt_priority:
-            fifo(plan.rt_priority)  # after the recorder started: it keeps normal scheduling
+            fifo(plan.rt_priority)
         rclpy.init(args=['--ros-args', '-r', f'__ns:={plan.namespace}', *plan.params_args()],
                    signal_handler_options=SignalHandlerOptions.NO)
         for name in plan.nodes:
