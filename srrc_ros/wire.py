@@ -1,5 +1,5 @@
 """
-sensor_msgs/msg/JointState on the wire: plain little-endian CDR, without rclpy's messages.
+JointState and DiagnosticArray on the wire: plain little-endian CDR, without rclpy's messages.
 
 rclpy turns every received message into a Python object (``JointState.__init__``, a Header,
 a Time, decoded name strings, array.array fields) and every published one back into C
@@ -14,6 +14,10 @@ Layout (XCDR1, ``00 01 00 00`` encapsulation; alignment relative to the body aft
 ``velocity``, ``effort`` as ``sequence<float64>`` (uint32 count, then the doubles aligned to
 8; an empty sequence is its count alone). Strings are uint32 length with the NUL included.
 rmw_fastrtps leaves padding bytes uninitialized and may append spare bytes; both are ignored.
+
+DiagnosticArray (``encode_diagnostic_array``): the nodes' once-a-second reports. Built as an
+rclpy message, one report (about 10-30 key/value pairs) cost 0.2-0.4 ms of the executor thread
+that also runs the loop; as bytes about 20 us.
 
 ROS-free (struct only): the bag reader decodes recorded JointStates with the same code.
 """
@@ -172,3 +176,39 @@ def single_value(sample, joint, field) -> float:
     if not math.isfinite(value):
         raise ValueError(f'{field} of {joint!r} is not finite ({value})')
     return value
+
+
+def encode_diagnostic_array(stamp_ns, statuses) -> bytes:
+    """
+    The CDR bytes of a diagnostic_msgs/DiagnosticArray with an empty frame id.
+
+    ``statuses``: ``(level, name, message, hardware_id, [(key, value), ...])`` per
+    DiagnosticStatus, every text a ``str``. Layout: the Header (``int32 sec, uint32 nanosec,
+    string frame_id``), then ``sequence<DiagnosticStatus>``: per status a ``byte level``, three
+    strings and ``sequence<KeyValue>`` (two strings each); counts and strings aligned to 4.
+    """
+    sec, nanosec = divmod(stamp_ns, NS_PER_S)
+    body = bytearray(_STAMP_AND_SIZE.pack(sec, nanosec, 1))
+    body += b'\0'  # frame_id ''
+
+    def text(value):
+        body.extend(bytes(-len(body) % 4))
+        encoded = value.encode() + b'\0'
+        body.extend(_UINT32.pack(len(encoded)))
+        body.extend(encoded)
+
+    def count(n):
+        body.extend(bytes(-len(body) % 4))
+        body.extend(_UINT32.pack(n))
+
+    count(len(statuses))
+    for level, name, message, hardware_id, values in statuses:
+        body.append(level)
+        text(name)
+        text(message)
+        text(hardware_id)
+        count(len(values))
+        for key, value in values:
+            text(key)
+            text(value)
+    return CDR_LE_HEADER + bytes(body)

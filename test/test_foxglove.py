@@ -150,15 +150,15 @@ def cmdline(pid):
         return ''
 
 
-def niceness(pid):
-    """The lowest nice value over the threads of ``pid``."""
-    values = []
+def thread_fields(pid, field):
+    """One /proc stat field of every thread of ``pid`` (16: nice, 38: policy)."""
+    values = set()
     for task in Path(f'/proc/{pid}/task').iterdir():
         try:
-            values.append(int(task.joinpath('stat').read_text().rsplit(')', 1)[1].split()[16]))
+            values.add(int(task.joinpath('stat').read_text().rsplit(')', 1)[1].split()[field]))
         except (OSError, IndexError, ValueError):
             pass
-    return min(values)
+    return values
 
 
 def decode(raw, type_name):
@@ -201,8 +201,9 @@ def test_live_rig_channels_rate_parameters_and_hostile_clients():
 
 
 def check_bridge_process(pid, port):
-    """Its own process at niceness 10 on every thread; TCP only on loopback, listening."""
-    assert niceness(pid) >= 10
+    """Its own process, every thread at nice 10 under SCHED_BATCH; TCP only on loopback."""
+    assert min(thread_fields(pid, 16)) >= 10
+    assert thread_fields(pid, 38) == {os.SCHED_BATCH}
     sockets = sockets_of([pid], ('tcp', 'tcp6'))
     assert any(s.state == TCP_LISTEN and s.port == port for s in sockets), sockets
     assert any(s.state == '01' for s in sockets), sockets  # the client's connection

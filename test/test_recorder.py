@@ -1,6 +1,7 @@
 """Recorder node against a real 1 kHz run; read back by rosbags and mcap_ros2 (issue 5)."""
 
 import json
+import os
 from pathlib import Path
 import signal
 import time
@@ -42,16 +43,17 @@ def publisher_counts(publisher):
     return json.loads(line)['counts']
 
 
-def thread_niceness(pid):
-    """Nice value of every thread of a process, from /proc/<pid>/task/*/stat."""
+def thread_niceness(pid, field=16):
+    """Nice value (``field`` 38: the policy) of every thread, from /proc/<pid>/task/*/stat."""
     tasks = Path(f'/proc/{pid}/task')
-    return {int((task / 'stat').read_text().rsplit(')', 1)[1].split()[16])
+    return {int((task / 'stat').read_text().rsplit(')', 1)[1].split()[field])
             for task in tasks.iterdir()}
 
 
 def test_record_and_read_back(tmp_path, start_module_process, run_module):
     bag, rec, publisher = run_recording(tmp_path, start_module_process, run_module)
     assert thread_niceness(rec.pid) == {10}  # DDS's threads too: the loop goes first
+    assert thread_niceness(rec.pid, field=38) == {os.SCHED_BATCH}  # never preempts it
     counts = publisher_counts(publisher)
     time.sleep(0.5)
     rec.send_signal(signal.SIGTERM)

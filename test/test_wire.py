@@ -1,13 +1,15 @@
 """srrc_ros.wire against rclpy's own CDR serializer and deserializer: the independent reference."""
 
 import math
+import random
 import struct
 
+from diagnostic_msgs.msg import DiagnosticArray
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
-from srrc_ros.wire import decode, FIELDS, JointStateLayout, single_value
+from srrc_ros.wire import decode, encode_diagnostic_array, FIELDS, JointStateLayout, single_value
 
 LAYOUTS = [
     (('motor',), ('effort',)),
@@ -106,3 +108,26 @@ def test_stamps_round_trip_over_the_int32_second_range():
         assert decode(layout.encode(stamp, 0.0)).stamp_ns == stamp
     with pytest.raises(struct.error):
         layout.encode(2**31 * 1_000_000_000, 0.0)
+
+
+@pytest.mark.parametrize('seed', range(4))
+def test_diagnostic_arrays_as_bytes_read_back_in_rclpy(seed):
+    # rclpy's deserializer is the independent reading; texts of every length mod 4 (the
+    # alignment), empty ones, non-ASCII ones, no values and many.
+    rng = random.Random(seed)
+
+    def text():
+        return ''.join(rng.choice('aZ9 :/_.µ€') for _ in range(rng.randrange(0, 9)))
+
+    statuses = [(rng.randrange(4), text(), text(), text(),
+                 [(text(), text()) for _ in range(rng.choice((0, 1, 3, 29)))])
+                for _ in range(rng.randrange(0, 4))]
+    stamp_ns = rng.randrange(0, 2**31) * 10**9 + rng.randrange(10**9)
+    data = encode_diagnostic_array(stamp_ns, statuses)
+    message = deserialize_message(data, DiagnosticArray)
+    assert (message.header.stamp.sec, message.header.stamp.nanosec) == divmod(stamp_ns, 10**9)
+    assert message.header.frame_id == ''
+    assert [(ord(s.level), s.name, s.message, s.hardware_id,
+             [(v.key, v.value) for v in s.values]) for s in message.status] == statuses
+    # The same layout as rmw's own bytes (which leave their padding uninitialized).
+    assert len(data) == len(serialize_message(message))

@@ -24,8 +24,9 @@ or ``--role all`` (three nodes in one process on one executor). Executor:
 
 The like-for-like floor (``--recorded``): ``--role sink`` is a recorder-like reader in a
 process of its own (as the suite's recorder always is, docs/architecture.md §6): it takes
-every hop's topic as CDR bytes with the recorder's QoS (reliable, keep last 1000), so each
-publisher delivers to one more reader as the suite's do; the source then waits for two
+every hop's topic as CDR bytes with the recorder's QoS in a real-time run (best-effort, keep
+last 1000: what srrc-rig gives it), so each publisher delivers to one more reader as the suite's
+do; the source then waits for two
 readers of its samples before it starts, and the sink prints what it received on SIGINT.
 """
 
@@ -55,12 +56,12 @@ def qos() -> 'QoSProfile':  # noqa: F821
 
 
 class Sink(Node):
-    """A recorder-like reader: every echo topic as bytes, the recorder's QoS; counts them."""
+    """A recorder-like reader: every echo topic as bytes, the recorder's real-time QoS."""
 
     def __init__(self) -> None:
         super().__init__('echo_sink')
         from srrc_ros import graph
-        recorder_qos = graph.Qos(depth=RECORDER_DEPTH).profile()
+        recorder_qos = graph.Qos(depth=RECORDER_DEPTH, reliable=False).profile()
         self.received = {topic: 0 for topic in TOPICS}
         for topic in TOPICS:
             self.create_subscription(JointState, topic, self.counter(topic), recorder_qos,

@@ -10,13 +10,15 @@ import math
 import os
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 
 from srrc_ros import graph
 from srrc_ros.nodes.parameters import current, DIAGNOSTIC_PARAMS
+from srrc_ros.wire import encode_diagnostic_array
 
-OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+OK, WARN, ERROR = (ord(level) for level in (DiagnosticStatus.OK, DiagnosticStatus.WARN,
+                                            DiagnosticStatus.ERROR))
 
 
 class LoopDiagnostics:
@@ -32,6 +34,12 @@ class LoopDiagnostics:
     nodes sharing a process report the same process (docs/architecture.md §5).
     Levels: ERROR for faults or p99 latency / miss ratio above the error thresholds, WARN
     above the warning thresholds, OK otherwise.
+
+    A report runs on the executor thread that also runs the loop, so it is kept short: the
+    period statistics are running sums, and the message goes out as CDR bytes
+    (``srrc_ros.wire.encode_diagnostic_array``). Statistics over the window's list of periods
+    and an rclpy message took 0.5-0.9 ms per report, four reports a second in one process,
+    each holding up the samples behind it (README, Benchmarks).
     """
 
     def __init__(self, node, expected_period) -> None:
@@ -52,7 +60,8 @@ class LoopDiagnostics:
 
     def reset_window(self) -> None:
         """Start a new reporting window."""
-        self.periods = []
+        self.periods = 0  # count, sum, sum of squares and largest of the window's periods
+        self.period_sum = self.period_squares = self.period_max = 0.0
         self.latencies = []
         self.last_wall_ns = None
         self.samples = 0
@@ -63,7 +72,11 @@ class LoopDiagnostics:
         """Mark one processed sample at wall time ``wall_ns`` (now by default)."""
         wall_ns = time.monotonic_ns() if wall_ns is None else wall_ns
         if self.last_wall_ns is not None:
-            self.periods.append((wall_ns - self.last_wall_ns) * 1e-9)
+            period = (wall_ns - self.last_wall_ns) * 1e-9
+            self.periods += 1
+            self.period_sum += period
+            self.period_squares += period * period
+            self.period_max = max(self.period_max, period)
         self.last_wall_ns = wall_ns
         self.samples += 1
 
@@ -82,8 +95,6 @@ class LoopDiagnostics:
 
     def publish(self) -> None:
         """Publish the window's status and start a new window."""
-        status = DiagnosticStatus(name=f'{self.node.get_fully_qualified_name()}: loop',
-                                  hardware_id=self.node.get_name())
         level, problems = OK, []
         values = {**self.backend_values, **self.values}
         values['samples'] = self.samples
@@ -98,12 +109,11 @@ class LoopDiagnostics:
                                                                           self.window_gc))
         self.window_gc = counts
         if self.periods:
-            periods = sorted(self.periods)
-            mean = sum(periods) / len(periods)
+            mean = self.period_sum / self.periods
             values['period_mean_s'] = mean
-            values['period_jitter_s'] = math.sqrt(
-                sum((p - mean) ** 2 for p in periods) / len(periods))
-            values['period_max_s'] = periods[-1]
+            values['period_jitter_s'] = math.sqrt(max(0.0, self.period_squares / self.periods
+                                                      - mean * mean))
+            values['period_max_s'] = self.period_max
         if self.latencies:
             latencies = sorted(self.latencies)
             p99 = latencies[min(len(latencies) - 1, int(0.99 * len(latencies)))]
@@ -133,12 +143,11 @@ class LoopDiagnostics:
         if self.faults:
             level = ERROR
             problems = list(self.faults.values()) + problems
-        status.level = level
-        status.message = '; '.join(problems) if problems else 'OK'
-        status.values = [KeyValue(key=str(k), value=format_value(v)) for k, v in values.items()]
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = self.node.get_clock().now().to_msg()
-        self.publisher.publish(array)
+        status = (level, f'{self.node.get_fully_qualified_name()}: loop',
+                  '; '.join(problems) if problems else 'OK', self.node.get_name(),
+                  [(str(k), format_value(v)) for k, v in values.items()])
+        self.publisher.publish(encode_diagnostic_array(
+            self.node.get_clock().now().nanoseconds, [status]))
         self.reset_window()
 
     def set_fault(self, key, message) -> None:

@@ -27,10 +27,11 @@ is logged with the node's reason and sent to the client as an error ``status`` m
 answer carries the value still in force. Integers given for a double parameter are sent as
 doubles (JSON has one number type).
 
-Loop safety: the bridge is its own process at ``niceness`` 10 (every thread, DDS's and the
-SDK's included, as the recorder does) on rclpy's EventsExecutor; the parameter calls run on a
-second, hidden node outside the namespace, spun in its own thread. The SDK sends nothing
-anywhere but to the clients that connect (no remote-access gateway is started).
+Loop safety: the bridge is its own process at ``niceness`` 10 and under SCHED_BATCH (every
+thread, DDS's and the SDK's included, as the recorder does) on rclpy's EventsExecutor; the
+parameter calls run on a second, hidden node outside the namespace, spun in its own thread. The
+SDK sends nothing anywhere but to the clients that connect (no remote-access gateway is
+started).
 """
 
 import argparse
@@ -52,7 +53,7 @@ from srrc_ros.bag import schemas
 from srrc_ros.core.config import flatten, read_parameter_files
 from srrc_ros.core.rig import ConfigError
 from srrc_ros.nodes.parameters import hint, Param, ros_arguments
-from srrc_ros.nodes.recorder import set_niceness
+from srrc_ros.nodes.recorder import yield_to_the_loop
 from srrc_ros.nodes.runtime import spin_until_stopped, stop_requested
 
 NODE_NAME = graph.FOXGLOVE_BRIDGE
@@ -71,6 +72,8 @@ FOXGLOVE_PARAMS = [
           'parameters clients may get and set', read_only=True),
     Param('niceness', 10, 'nice value of every thread of the bridge process', 0, 19,
           read_only=True),
+    Param('batch_scheduling', True, 'every thread of the bridge under SCHED_BATCH (it never '
+          'preempts the loop when it wakes)', read_only=True),
     Param('depth', 100, 'queue of each subscription [messages]', 1, 100000, read_only=True),
     Param('service_timeout_s', 2.0, 'time allowed for one parameter service call [s]',
           0.01, 60.0, read_only=True),
@@ -536,7 +539,7 @@ def main(args=None) -> int:
     try:
         node = Bridge(parameter_overrides=overrides)
         settings = node.settings
-        set_niceness(settings['niceness'])
+        yield_to_the_loop(settings['niceness'], settings['batch_scheduling'])
         logger = node.get_logger()
         check_host(settings['host'], logger.warning)
         proxy = ParameterProxy(node.context, node.parameter_nodes,
@@ -546,14 +549,14 @@ def main(args=None) -> int:
                               settings['message_backlog'], f'srrc_ros {node.get_namespace()}')
         listener.server = server
         node.serve_latched(listener)
-        set_niceness(settings['niceness'])  # the SDK's threads as well
+        yield_to_the_loop(settings['niceness'], settings['batch_scheduling'])  # the SDK's too
         logger.info(f"listening on ws://{settings['host']}:{server.port} "
                     f'({len(node.channels)} channels, parameters of '
                     f"{', '.join(node.parameter_nodes)})")
         from rclpy.experimental import EventsExecutor
         executor = EventsExecutor()
         executor.add_node(node)
-        set_niceness(settings['niceness'])
+        yield_to_the_loop(settings['niceness'], settings['batch_scheduling'])
         spin_until_stopped(executor, stopped)
         logger.info('forwarded ' + ', '.join(f'{t}: {n}' for t, n in node.counts.items()))
     except (ConfigError, RuntimeError) as error:

@@ -91,8 +91,9 @@ drive's parameters, which the recorder fetches anyway). Each gap counts the samp
 metadata record ``srrc_ros.samples`` (``topic``, ``period_s``, ``samples``, ``missing``,
 ``first_gap_s``). ``srrc-bag info`` recounts them from the bag itself.
 
-Runs at ``niceness`` 10 by default (every thread, DDS's included): the recorder yields the
-CPU to the control loop, and its 1000-deep queues absorb the delay.
+Runs at ``niceness`` 10 and under SCHED_BATCH (``batch_scheduling``) by default, every thread,
+DDS's included: the recorder yields the CPU to the control loop and never preempts it when it
+wakes, and its 1000-deep queues absorb the delay.
 
 Before and while recording, the recorder discovers the nodes in its namespace and fetches all
 their parameters (rcl_interfaces ``list_parameters`` / ``get_parameters``, asynchronously with a
@@ -162,13 +163,23 @@ def parameter_value(value) -> object:
     return result
 
 
-def set_niceness(value) -> None:
-    """Give every thread of this process (DDS's included) at least nice ``value``."""
+def yield_to_the_loop(niceness, batch=True) -> None:
+    """
+    Every thread of this process (DDS's included): at least nice ``niceness``; SCHED_BATCH.
+
+    SCHED_BATCH (``batch``) threads never preempt a running thread when they wake. Without
+    it, the recorder's threads, waking about 3,000 times a second on a 2-CPU machine, kept
+    preempting the loop's executor thread; with it, 15 s real-time runs in one process missed
+    0.19-0.34 % of their deadlines against 0.27-1.75 % (three runs each, side by side).
+    Threads started later inherit both.
+    """
     for task in os.listdir('/proc/self/task'):
         tid = int(task)
         try:
-            if os.getpriority(os.PRIO_PROCESS, tid) < value:
-                os.setpriority(os.PRIO_PROCESS, tid, value)
+            if os.getpriority(os.PRIO_PROCESS, tid) < niceness:
+                os.setpriority(os.PRIO_PROCESS, tid, niceness)
+            if batch and os.sched_getscheduler(tid) == os.SCHED_OTHER:
+                os.sched_setscheduler(tid, os.SCHED_BATCH, os.sched_param(0))
         except OSError:  # a thread that ended meanwhile
             pass
 
@@ -229,6 +240,8 @@ RECORDER_PARAMS = [
           60.0, read_only=True),
     Param('niceness', 10, 'run at this nice value or lower priority: the recorder yields the '
           'CPU to the control loop and its queues absorb the delay', 0, 19, read_only=True),
+    Param('batch_scheduling', True, 'run every thread under SCHED_BATCH: the recorder never '
+          'preempts the loop when it wakes', read_only=True),
 ]
 
 
@@ -788,7 +801,8 @@ def main(args=None) -> int:
         node = Recorder()
         # A process property, so set here and not by the node: a Recorder built inside
         # another process must not slow that process's other nodes down.
-        set_niceness(node.get_parameter('niceness').value)
+        yield_to_the_loop(node.get_parameter('niceness').value,
+                          node.get_parameter('batch_scheduling').value)
         if node.get_parameter('executor').value == 'events':
             from rclpy.experimental import EventsExecutor
             executor = EventsExecutor()
