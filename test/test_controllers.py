@@ -244,9 +244,10 @@ def test_the_speed_controller_node_hosts_a_one_stage_controller(p_type):
         assert node.output_topic == 'motor_torque_command'
         states = probe.publisher(f'{namespace}/joint_states', JointState)
 
-        def spin_both():
+        def spin_both():  # both ways matched: the one sample below is not lost
             executor.spin_once(timeout_sec=0.01)
-            return probe.matched(f'{namespace}/motor_torque_command')
+            return (probe.matched(f'{namespace}/motor_torque_command')
+                    and states.get_subscription_count() > 0)
 
         assert probe.spin_until(spin_both, timeout=20)
         sample = JointState(name=['motor', 'load'], position=[0.0, 0.0], velocity=[4.0, 3.0],

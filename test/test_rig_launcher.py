@@ -59,30 +59,28 @@ def test_single_process_run_records_every_sample_in_a_separate_recorder(tmp_path
         assert recorded.topics[f'/rig/{topic}'].count == 201, topic
 
 
-def scheduling_policies(module, namespace):
-    """SCHED_* policy of every thread of the running ``module`` node in ``namespace``."""
+def node_threads(module, namespace):
+    """The /proc task directories of the running ``module`` node in ``namespace`` (or [])."""
     for proc in Path('/proc').iterdir():
         try:
             argv = (proc / 'cmdline').read_bytes().split(b'\0')
         except OSError:
             continue
         if module.encode() in argv and f'__ns:={namespace}'.encode() in argv:
-            return {int((task / 'stat').read_text().rsplit(')', 1)[1].split()[38])
-                    for task in (proc / 'task').iterdir()}
-    return None
+            return list((proc / 'task').iterdir())
+    return []
+
+
+def scheduling_policies(module, namespace):
+    """SCHED_* policy of every thread of the running ``module`` node in ``namespace``."""
+    return {int((task / 'stat').read_text().rsplit(')', 1)[1].split()[38])
+            for task in node_threads(module, namespace)}
 
 
 def allowed_cpus(module, namespace):
     """The CPUs every thread of the running ``module`` node in ``namespace`` may run on."""
-    for proc in Path('/proc').iterdir():
-        try:
-            argv = (proc / 'cmdline').read_bytes().split(b'\0')
-        except OSError:
-            continue
-        if module.encode() in argv and f'__ns:={namespace}'.encode() in argv:
-            return {frozenset(os.sched_getaffinity(int(task.name)))
-                    for task in (proc / 'task').iterdir()}
-    return None
+    return {frozenset(os.sched_getaffinity(int(task.name)))
+            for task in node_threads(module, namespace)}
 
 
 def test_scheduling_options_reach_every_thread_of_the_control_nodes(tmp_path,
@@ -110,7 +108,7 @@ def test_scheduling_options_reach_every_thread_of_the_control_nodes(tmp_path,
                 assert scheduling_policies(f'srrc_ros.nodes.{node}', '/rt_rig') == {
                     os.SCHED_FIFO}, node
             assert scheduling_policies('srrc_ros.nodes.recorder', '/rt_rig') == {
-                os.SCHED_OTHER}
+                os.SCHED_BATCH}  # its own: nice 10, never preempting the loop
         if pins:  # every thread, DDS's included
             for node in nodes:
                 assert allowed_cpus(f'srrc_ros.nodes.{node}', '/rt_rig') == {
