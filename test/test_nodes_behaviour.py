@@ -118,10 +118,13 @@ def test_watchdog_zeroes_torque_when_the_controller_dies(tmp_path, start_module_
     assert faults and all(s.level == s.ERROR for s in faults)
     # The drive trips at the first tick after command_timeout without a fresh command: the
     # silence it reports is the timeout plus at most one period, plus however late that tick
-    # ran (the longest gap between samples seen here; on an idle machine about a period).
+    # ran: the drive's own longest period between ticks (its diagnostics; the stamps stay on
+    # the grid). That can be long: a peer killed while it held its shared-memory port's lock
+    # blocks the drive's next publish in Fast DDS for 0.3-1 s (README, Safety).
     silent = float(re.search(r'for ([0-9.]+) ms', faults[0].message).group(1)) * 1e-3
-    gaps = [(stamp(b) - stamp(a)) * 1e-9 for a, b in zip(states, states[1:])]
-    assert timeout <= silent <= timeout + 0.001 + max(gaps), (silent, max(gaps))
+    longest = max(float(v.value) for s in statuses(probe, '/rig/drive') for v in s.values
+                  if v.key == 'period_max_s')
+    assert timeout <= silent <= timeout + 0.001 + longest, (silent, longest)
     # From the stamp of the last sample answered to the first sample showing zero torque:
     # the command's own latency, the timeout, the tick, and one sample (the applied torque is
     # reported with the next sample). Generous, as the machine may be loaded.
