@@ -47,14 +47,14 @@ def test_lockstep_benchmark_smoke(tmp_path):
     assert code == 0, results
     layouts = results['lockstep']['layouts']
     assert set(layouts) == {'separate processes', 'one process'}
+    loops = ['full graph']  # smoke sizes: the full graph only
     for row in layouts.values():
-        for name in ('echo typed', 'echo raw', *bench.LOOPS):
+        for name in ('echo typed', 'echo raw', *loops):
             assert row[f'{name} rate'] > 0.0, name
-        for name in bench.LOOPS:
+        for name in loops:
             for wire in ('typed', 'raw'):
                 assert math.isclose(row[f'{name} / echo {wire}'],
                                     row[f'{name} rate'] / row[f'echo {wire} rate'], rel_tol=1e-9)
-        for name in bench.LOOPS:
             cpu = row[f'{name} cpu per sample s']  # NaN when the short run had no steady window
             assert math.isnan(cpu) or cpu > 0.0
     recorded = layouts['one process']  # smoke sizes record in one process only
@@ -70,12 +70,14 @@ def test_realtime_benchmark_smoke(tmp_path):
     layouts = results['realtime']['layouts']
     # Smoke sizes run normal scheduling only (a full run adds the SCHED_FIFO twins).
     assert set(layouts) == {'separate processes', 'one process'}
-    for realtime in layouts.values():
+    for layout, realtime in layouts.items():
         assert realtime['exit_code'] == 0 and realtime['samples'] > 0
         assert 0.0 <= realtime['miss_ratio'] <= 1.0
         assert realtime['latency_p50_s'] > 0.0
         assert realtime['bag']['counts'].get('/rig/joint_states', 0) > 0
-        for key in ('echo', 'echo_recorded'):
+        # Smoke sizes: both floors in one process, the like-for-like one in separate processes.
+        floors = ('echo', 'echo_recorded') if layout == 'one process' else ('echo_recorded',)
+        for key in floors:
             echo = realtime[key]
             assert echo['samples'] > 0 and 0.0 <= echo['miss_ratio'] <= 1.0
             assert 0.0 < echo['latency_p50_s'] <= echo['latency_p99_s'] <= echo['latency_max_s']

@@ -346,6 +346,11 @@ LOOPS = {  # lockstep graphs: name -> srrc-rig arguments
 
 
 RECORDED = 'full graph recorded'  # the full graph with --bag
+
+
+def smoke_loops(args) -> dict:
+    """The lockstep graphs to run: all of LOOPS, or with ``--smoke`` the full graph only."""
+    return {'full graph': LOOPS['full graph']} if args.smoke else LOOPS
 LOCKSTEP_WINDOW_S = 0.25  # diagnostics.period of the lockstep runs
 
 
@@ -371,7 +376,7 @@ def bench_lockstep(args, work, listener) -> dict:
             for wire in ('typed', 'raw'):
                 rates[f'echo {wire}'].append(run_echo(
                     single, '--samples', sizes['echo_samples'], '--wire', wire)['rate'])
-            for name, extra in LOOPS.items():
+            for name, extra in smoke_loops(args).items():
                 code, windows, _, output = run_rig(params, listener, *extra,
                                                    *(['--single-process'] if single else []))
                 if code != 0:
@@ -397,7 +402,7 @@ def bench_lockstep(args, work, listener) -> dict:
         for name in cpus.keys() & rates.keys():
             finite = [c for c in cpus[name] if math.isfinite(c)]
             row[f'{name} cpu per sample s'] = statistics.median(finite) if finite else math.nan
-        for name in LOOPS:
+        for name in LOOPS.keys() & rates.keys():
             for wire in ('typed', 'raw'):
                 row[f'{name} / echo {wire}'] = statistics.median(
                     g / e for g, e in zip(rates[name], rates[f'echo {wire}']))
@@ -435,7 +440,9 @@ def bench_realtime(args, work, listener) -> dict:
             rt = ['--rt-priority', priority] if priority else []
             result = realtime_run(args, work, listener, name.replace(' ', '_').replace(',', ''),
                                   [*extra, *rt])
-            for key, recorded in (('echo', False), ('echo_recorded', True)):
+            # --smoke: in separate processes only the like-for-like floor (a shorter test).
+            floors = (('echo', False), ('echo_recorded', True))
+            for key, recorded in floors[1:] if args.smoke and not extra else floors:
                 result[key] = run_echo(
                     bool(extra), '--wire', 'raw', '--rate', 1000, '--seconds',
                     args.sizes['realtime_echo_duration'], rt_priority=priority,
@@ -920,7 +927,7 @@ def table(results: dict) -> str:
     lockstep = results.get('lockstep')
     if lockstep:
         for layout, row in lockstep['layouts'].items():
-            for name in LOOPS:
+            for name in (name for name in LOOPS if f'{name} rate' in row):
                 rows.append([
                     f"lockstep {name}, {layout} ({lockstep['executor']})",
                     f"{row[f'{name} rate']:,.0f} samples/s",
