@@ -15,9 +15,9 @@ Layout (XCDR1, ``00 01 00 00`` encapsulation; alignment relative to the body aft
 8; an empty sequence is its count alone). Strings are uint32 length with the NUL included.
 rmw_fastrtps leaves padding bytes uninitialized and may append spare bytes; both are ignored.
 
-DiagnosticArray (``encode_diagnostic_array``): the nodes' once-a-second reports. Built as an
-rclpy message, one report (about 10-30 key/value pairs) cost 0.2-0.4 ms of the executor thread
-that also runs the loop; as bytes about 20 us.
+DiagnosticArray (``encode_diagnostic_array``): the nodes' once-a-second reports. Building one
+(about 10-30 key/value pairs) as an rclpy message and publishing it took 0.2-0.4 ms of the
+executor thread that also runs the loop; encoding it as bytes takes about 20 us.
 
 ROS-free (struct only): the bag reader decodes recorded JointStates with the same code.
 """

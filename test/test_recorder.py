@@ -43,8 +43,8 @@ def publisher_counts(publisher):
     return json.loads(line)['counts']
 
 
-def thread_niceness(pid, field=16):
-    """Nice value (``field`` 38: the policy) of every thread, from /proc/<pid>/task/*/stat."""
+def thread_stat(pid, field):
+    """One /proc stat field of every thread (16: nice value, 38: policy) of a process."""
     tasks = Path(f'/proc/{pid}/task')
     return {int((task / 'stat').read_text().rsplit(')', 1)[1].split()[field])
             for task in tasks.iterdir()}
@@ -52,8 +52,8 @@ def thread_niceness(pid, field=16):
 
 def test_record_and_read_back(tmp_path, start_module_process, run_module):
     bag, rec, publisher = run_recording(tmp_path, start_module_process, run_module)
-    assert thread_niceness(rec.pid) == {10}  # DDS's threads too: the loop goes first
-    assert thread_niceness(rec.pid, field=38) == {os.SCHED_BATCH}  # never preempts it
+    assert thread_stat(rec.pid, 16) == {10}  # DDS's threads too: the loop goes first
+    assert thread_stat(rec.pid, 38) == {os.SCHED_BATCH}  # never preempts it
     counts = publisher_counts(publisher)
     time.sleep(0.5)
     rec.send_signal(signal.SIGTERM)

@@ -122,6 +122,7 @@ def test_scheduling_options_reach_every_thread_of_the_control_nodes(tmp_path,
 def test_a_bad_cpu_list_is_refused(run_module):
     allowed = ','.join(map(str, sorted(os.sched_getaffinity(0))))
     for bad, error in (('0-x', "not a CPU list such as 0 or 0,2-3: '0-x'"),
+                       ('1-0', "not a CPU list such as 0 or 0,2-3: '1-0'"),
                        ('4096', f"'4096' names CPUs this process may not use (allowed: "
                                 f"{allowed})")):
         result = run_module('srrc_ros.tools.rig', '--params', TABLE1, '--loop-cpus', bad)

@@ -346,12 +346,12 @@ LOOPS = {  # lockstep graphs: name -> srrc-rig arguments
 
 
 RECORDED = 'full graph recorded'  # the full graph with --bag
+LOCKSTEP_WINDOW_S = 0.25  # diagnostics.period of the lockstep runs
 
 
 def smoke_loops(args) -> dict:
     """The lockstep graphs to run: all of LOOPS, or with ``--smoke`` the full graph only."""
     return {'full graph': LOOPS['full graph']} if args.smoke else LOOPS
-LOCKSTEP_WINDOW_S = 0.25  # diagnostics.period of the lockstep runs
 
 
 def bench_lockstep(args, work, listener) -> dict:

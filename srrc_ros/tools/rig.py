@@ -76,7 +76,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument('--rt-priority', type=int, default=0, choices=range(0, 100),
                         metavar='0-99', help='realtime mode: run the control nodes under '
                         'SCHED_FIFO at this priority (needs CAP_SYS_NICE; 0 = off; the '
-                        'recorder keeps normal scheduling)')
+                        'recorder keeps its own nice 10 and SCHED_BATCH)')
     parser.add_argument('--loop-cpus', type=cpu_list, metavar='LIST',
                         help='pin the control nodes (with --single-process: this process) to '
                              'these CPUs, e.g. 0 or 0,2-3 (default: any)')
@@ -121,7 +121,10 @@ def cpu_list(text) -> frozenset:
     try:
         for part in text.split(','):
             first, _, last = part.partition('-')
-            cpus.update(range(int(first), int(last or first) + 1))
+            first, last = int(first), int(last or first)
+            if last < first:
+                raise ValueError(part)
+            cpus.update(range(first, last + 1))
     except ValueError:
         raise argparse.ArgumentTypeError(f'not a CPU list such as 0 or 0,2-3: {text!r}') from None
     if not cpus or not cpus <= allowed:
